@@ -1,5 +1,9 @@
 """Figures from files: off-screen stress maps (checked by reading the pixels) and plots."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -113,6 +117,13 @@ def test_cli_writes_figure_and_reports_errors(cantilever, tmp_path, capsys):
 def test_animate_writes_one_frame_per_step(cantilever, tmp_path):
     out = render.animate(cantilever, out=tmp_path / "a.gif", window_size=(400, 200))
     assert Image.open(out).n_frames == len(AMPLITUDES)
+
+
+def test_figures_never_import_taichi():
+    code = ("import sys, taichi_leaf.io, viz.render, viz.plots; "
+            "sys.exit('taichi' in sys.modules)")
+    repo = Path(__file__).resolve().parents[1]
+    assert subprocess.run([sys.executable, "-c", code], cwd=repo).returncode == 0
 
 
 # --- matplotlib plots --------------------------------------------------------------------

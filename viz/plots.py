@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import ScalarFormatter
 
 from taichi_leaf.io import read_csv
 
@@ -119,7 +120,8 @@ def force_deflection(curves, out="force_deflection.png", labels=None,
     return _save(fig, out)
 
 
-def grouped_bars(categories, series, out="bars.png", ylabel="", limits=None, title=None):
+def grouped_bars(categories, series, out="bars.png", ylabel="", limits=None, title=None,
+                 xlabel="case"):
     """Bars of each series {name: values per category} grouped by category, with optional
     labelled horizontal limit lines {label: value} (e.g. exposure action/limit values)."""
     categories = list(categories)
@@ -132,8 +134,12 @@ def grouped_bars(categories, series, out="bars.png", ylabel="", limits=None, tit
         bars = ax.bar(x + (i - (len(series) - 1) / 2) * width, values, width, label=name)
         ax.bar_label(bars, fmt="%.3g", fontsize="small")
     for (name, value), style in zip((limits or {}).items(), _limit_styles()):
-        ax.axhline(value, color="r", ls=style, lw=1.2, label=name)
+        ax.axhline(value, color="r", ls=style, lw=1.2)
+        # label on the line itself so it reads without the legend
+        ax.annotate(name, (0.01, value), xycoords=("axes fraction", "data"),
+                    xytext=(0, 2), textcoords="offset points", color="r", fontsize="small")
     ax.set_xticks(x, categories)
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize="small")
@@ -162,6 +168,7 @@ def octave_bands(bands, out="octave_bands.png", freq="freq_Hz", limits=None,
         ax.plot(f, np.asarray(values, dtype=float), color="k", ls=style, lw=1.2, label=name)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_major_formatter(ScalarFormatter())  # 1, 10, 100 rather than 10^0, 10^1
     ax.set_xlabel("one-third-octave band centre frequency [Hz]")
     ax.set_ylabel(ylabel)
     ax.grid(which="both", alpha=0.3)

@@ -49,11 +49,16 @@ def display_values(mesh, field):
     elif values.ndim != 1:
         raise ValueError(f"field {field!r} has {values.shape[1]} components; draw a scalar "
                          "or 3-vector field (for stress use von_mises)")
-    return values * DISPLAY.get(field, (field, "", 1.0))[2], where
+    return values * _display(field)[2], where
+
+
+def _display(field):
+    """(label, unit, factor); fields not in DISPLAY are shown by name, unscaled."""
+    return DISPLAY.get(field, (field, "", 1.0))
 
 
 def bar_title(field):
-    label, unit, _ = DISPLAY.get(field, (field, "", 1.0))
+    label, unit, _ = _display(field)
     return f"{label} [{unit}]" if unit else label
 
 
@@ -66,8 +71,9 @@ def peak_step(steps, field):
 def _shape(mesh, warp, exaggeration_z):
     """Drawn points: reference + warp * displacement, z scaled about the reference centre."""
     ref = np.asarray(mesh.points, dtype=float)
-    pts = ref + warp * mesh.point_data["displacement"] if (
-        warp and "displacement" in mesh.point_data) else ref.copy()
+    pts = ref.copy()
+    if warp and "displacement" in mesh.point_data:
+        pts += warp * mesh.point_data["displacement"]
     zc = 0.5 * (ref[:, 2].min() + ref[:, 2].max())
     pts[:, 2] = zc + exaggeration_z * (pts[:, 2] - zc)
     return pts
@@ -160,7 +166,7 @@ def render(run_dir_or_vtu, field="von_mises", out="fig.png", step=None, exaggera
     _fit_camera(p, points, view, window_size)
     p.screenshot(str(out))
     drawn = dict(field=field, step=chosen.index, time=chosen.time, where=where,
-                 unit=DISPLAY.get(field, (field, "", 1.0))[1], data_range=data_range,
+                 unit=_display(field)[1], data_range=data_range,
                  clim=tuple(float(c) for c in actor.mapper.scalar_range), out=str(out))
     p.close()
     return drawn
