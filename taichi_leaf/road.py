@@ -100,20 +100,28 @@ class Road:
         keep = amplitude > 0
         return n[keep], amplitude[keep], phase[keep]
 
+    def _spectrum(self):
+        """rFFT coefficients of the sampled profile: harmonic n_i = i / L sits in bin i."""
+        m = self.n_samples
+        n, amplitude, phase = self.harmonics()
+        bins = np.rint(n * m * self.speed / self.fs).astype(int)
+        spectrum = np.zeros(m // 2 + 1, dtype=complex)
+        spectrum[bins] = 0.5 * m * amplitude * np.exp(1j * phase)
+        return spectrum
+
     def profile(self):
         """(time_s, x_m, road_m): h(x) = sum_i A_i cos(2 pi n_i x + phi_i), ISO 8608.
 
         Evaluated by an inverse rFFT, exact on the sample grid because every n_i is a
         multiple of 1 / L.
         """
-        m = self.n_samples
-        time_s = np.arange(m) / self.fs
-        x_m = self.speed * time_s
-        n, amplitude, phase = self.harmonics()
-        bins = np.rint(n * m * self.speed / self.fs).astype(int)
-        spectrum = np.zeros(m // 2 + 1, dtype=complex)
-        spectrum[bins] = 0.5 * m * amplitude * np.exp(1j * phase)
-        return time_s, x_m, np.fft.irfft(spectrum, n=m)
+        time_s = np.arange(self.n_samples) / self.fs
+        return time_s, self.speed * time_s, np.fft.irfft(self._spectrum(), n=self.n_samples)
+
+    def velocity(self):
+        """Vertical road velocity d(road_m)/dt in m/s at the samples: the harmonic sum differentiated."""
+        f = np.fft.rfftfreq(self.n_samples, 1.0 / self.fs)
+        return np.fft.irfft(2j * np.pi * f * self._spectrum(), n=self.n_samples)
 
 
 def road_profile(road_class="A", speed=20.0, duration=20.0, fs=1000.0, seed=0):

@@ -53,6 +53,9 @@ def test_profile_is_the_harmonic_sum():
     n, amplitude, phase = r.harmonics()
     direct = (amplitude * np.cos(2 * np.pi * np.outer(x, n) + phase)).sum(axis=1)
     np.testing.assert_allclose(h, direct, atol=1e-12 * amplitude.sum())
+    slope = 2 * np.pi * n * r.speed * amplitude
+    direct_velocity = -(slope * np.sin(2 * np.pi * np.outer(x, n) + phase)).sum(axis=1)
+    np.testing.assert_allclose(r.velocity(), direct_velocity, atol=1e-12 * slope.sum())
     assert n.min() >= OMEGA_MIN / (2 * np.pi) - 1 / 100.0  # first bin straddles the band edge
     assert n.max() <= OMEGA_MAX / (2 * np.pi) + 1 / 100.0
 
