@@ -11,7 +11,7 @@ import numpy as np
 
 from .io import read_csv
 
-# ISO 2631-1 Annex A, Table A.2: corner frequencies (Hz) and quality factors.
+# ISO 2631-1 Annex A: corner frequencies (Hz) and quality factors of Wk and Wd.
 WEIGHTINGS = {
     "k": dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, Q4=0.63, f5=2.37, Q5=0.91, f6=3.35, Q6=0.91),
     "d": dict(f1=0.4, f2=100.0, f3=2.0, f4=2.0, Q4=0.63),
@@ -23,11 +23,16 @@ A8_LIMITS = {"EAV": 0.5, "ELV_paper": 0.8, "ELV_EU": 1.15}  # m/s^2: paper; EU 2
 VDV_LIMITS = {"EAV": 9.1, "ELV": 21.0}  # m/s^1.75, EU 2002/44/EC
 CREST_FACTOR_LIMIT = 9.0  # ISO 2631-1: above it the r.m.s. method is not adequate
 
-# IEC 61260-1 base-10 one-third-octave band numbers: 10^(-3/10) = 0.5 Hz .. 10^(19/10) = 80 Hz.
+# Nominal labels of base-10 one-third-octave centres 10^(n/10) (IEC 61260-1, R10 numbers).
 R10_NOMINAL = (1.0, 1.25, 1.6, 2.0, 2.5, 3.15, 4.0, 5.0, 6.3, 8.0)
 FDP_8H_FLAT = 0.315  # m/s^2, ISO 2631:1978 8-h fatigue-decreased proficiency, 4..8 Hz
 
 SIGNAL_COLUMNS = ("acc_axle", "acc_body", "acc_seat")
+# comfort_metrics keys that need acc_seat, and acc_axle with acc_body.
+SEAT_KEYS = ("a_w_seat_m_s2", "A8_m_s2", "A8_limits_m_s2", "A8_exceeds", "T_allowed_h",
+             "VDV_run_m_s1_75", "VDV_daily_m_s1_75", "VDV_limits_m_s1_75", "VDV_exceeds",
+             "crest_factor_seat", "crest_factor_above_9")
+TRANSMISSION_KEYS = ("T_ratio", "T_percent", "E_dB", "E_dB_paper_convention")
 RELATIVE_DT_TOLERANCE = 1e-3  # catches gaps and repeats, not float rounding of written times
 
 
@@ -277,8 +282,11 @@ def comfort_metrics(time_s, acc_axle=None, acc_body=None, acc_seat=None,
                     exposure_h=REFERENCE_EXPOSURE_H):
     """JSON-serialisable dict of whole-body vibration metrics of the given channels.
 
-    Seat metrics need acc_seat, T and E need acc_axle and acc_body; every metric left out is
-    listed under "skipped" with the reason. exposure_h is the daily exposure time.
+    exposure_h is the daily exposure time. Keys: fs_hz, duration_s, exposure_h, channels,
+    skipped ({key: reason} of every metric left out), rms_<channel>_m_s2 (unweighted); with
+    acc_seat the SEAT_KEYS (Wk-weighted; T_allowed_h None = no limit reached); with acc_axle
+    and acc_body the TRANSMISSION_KEYS; third_octave {centre_hz, <channel>_rms_m_s2,
+    fdp_8h_m_s2, exposure_limit_8h_m_s2} (unweighted band r.m.s.; None outside the curve).
     Units: m/s^2, VDV m/s^1.75, hours, dB.
     """
     fs = sampling_rate(time_s)
@@ -298,9 +306,6 @@ def comfort_metrics(time_s, acc_axle=None, acc_body=None, acc_seat=None,
     for name, a in signals.items():
         out[f"rms_{name}_m_s2"] = rms(a)
 
-    seat_keys = ("a_w_seat_m_s2", "A8_m_s2", "A8_limits_m_s2", "A8_exceeds", "T_allowed_h",
-                 "VDV_run_m_s1_75", "VDV_daily_m_s1_75", "VDV_limits_m_s1_75", "VDV_exceeds",
-                 "crest_factor_seat", "crest_factor_above_9")
     if "seat" in signals:
         a_w_t = weighted_signal(signals["seat"], fs, "k")
         a_w = rms(a_w_t)
@@ -323,7 +328,7 @@ def comfort_metrics(time_s, acc_axle=None, acc_body=None, acc_seat=None,
             "crest_factor_above_9": cf > CREST_FACTOR_LIMIT,
         })
     else:
-        out["skipped"].update(dict.fromkeys(seat_keys, "needs acc_seat"))
+        out["skipped"].update(dict.fromkeys(SEAT_KEYS, "needs acc_seat"))
 
     if "axle" in signals and "body" in signals:
         T = transmissibility(signals["body"], signals["axle"])
@@ -331,9 +336,7 @@ def comfort_metrics(time_s, acc_axle=None, acc_body=None, acc_seat=None,
                     "E_dB": isolation_efficiency_db(T),
                     "E_dB_paper_convention": isolation_efficiency_db(100.0 * T)})
     else:
-        out["skipped"].update(dict.fromkeys(
-            ("T_ratio", "T_percent", "E_dB", "E_dB_paper_convention"),
-            "needs acc_axle and acc_body"))
+        out["skipped"].update(dict.fromkeys(TRANSMISSION_KEYS, "needs acc_axle and acc_body"))
 
     try:
         bands = {name: third_octave_rms(a, fs) for name, a in signals.items()}

@@ -47,9 +47,10 @@ def psd_temporal(f, road_class, speed):
 
 
 def band_variance(road_class, Omega_lo=OMEGA_MIN, Omega_hi=OMEGA_MAX):
-    """Integral of Gd(Omega) from Omega_lo to Omega_hi in m^2: paper eq. (3) integrated (w = 2)."""
+    """Integral of Gd(Omega) from Omega_lo to Omega_hi in m^2: paper eq. (3) integrated (w != 1)."""
     Omega_lo, Omega_hi = np.asarray(Omega_lo, float), np.asarray(Omega_hi, float)
-    return roughness_gd0(road_class) * OMEGA0 ** 2 * (1.0 / Omega_lo - 1.0 / Omega_hi)
+    return (roughness_gd0(road_class) * OMEGA0 ** WAVINESS / (WAVINESS - 1.0)
+            * (Omega_lo ** (1.0 - WAVINESS) - Omega_hi ** (1.0 - WAVINESS)))
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ class Road:
         The harmonics sit at n_i = i / L (L = road length), so the profile does not repeat
         within the run. Each amplitude is sqrt(2 Gd(n_i) dn) with Gd(n_i) dn replaced by the
         exact integral of the PSD over the part of [n_i - dn/2, n_i + dn/2] inside the band,
-        so the variance equals the band integral whenever L > 1 / n_min (about 91 m).
+        so the variance equals the band integral whenever dn / 2 <= n_min, i.e. L >= 46 m.
         """
         m = self.n_samples
         dn = self.fs / (m * self.speed)

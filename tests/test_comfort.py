@@ -151,6 +151,11 @@ def test_metrics_list_skipped_keys_and_are_strict_json():
     assert len(m["third_octave"]["axle_rms_m_s2"]) == 23
     assert m["third_octave"]["fdp_8h_m_s2"][0] is None  # the 1978 curve starts at 1 Hz
     full = comfort.comfort_metrics(t, acc_axle=a, acc_body=a, acc_seat=0 * a)
+    assert set(full) == {"fs_hz", "duration_s", "exposure_h", "channels", "skipped",
+                         "rms_axle_m_s2", "rms_body_m_s2", "rms_seat_m_s2", "third_octave",
+                         *comfort.SEAT_KEYS, *comfort.TRANSMISSION_KEYS}
+    assert full["skipped"] == {}
+    assert set(m["skipped"]) == {*comfort.SEAT_KEYS, *comfort.TRANSMISSION_KEYS}
     assert full["T_allowed_h"]["EAV"] is None  # no vibration: no time limit
     json.dumps(m, allow_nan=False)
     json.dumps(full, allow_nan=False)

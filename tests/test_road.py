@@ -39,11 +39,12 @@ def test_welch_estimate_matches_level_and_slope():
     assert slope == pytest.approx(-2.0, abs=0.1)
 
 
-@pytest.mark.parametrize("road_class", ["A", "C"])
-def test_variance_equals_band_integral(road_class):
-    _, _, h = road.road_profile(road_class, speed=20.0, duration=50.0, fs=200.0, seed=1)
+@pytest.mark.parametrize("road_class, duration", [("A", 50.0), ("C", 2.5)])
+def test_variance_equals_band_integral(road_class, duration):
+    # Harmonic amplitudes integrate the PSD over their bins: exact down to a 50 m road.
+    _, _, h = road.road_profile(road_class, speed=20.0, duration=duration, fs=200.0, seed=1)
     expected = road.roughness_gd0(road_class) * (1 / OMEGA_MIN - 1 / OMEGA_MAX)
-    assert np.var(h) == pytest.approx(expected, rel=0.02)
+    assert np.var(h) == pytest.approx(expected, rel=1e-6)
     assert road.band_variance(road_class) == pytest.approx(expected)
 
 
