@@ -177,19 +177,19 @@ def road_response(road=Road(), vehicle=Vehicle(), spring_rate=DEFAULT_SPRING_RAT
 
 def stationary_rms(road_class, speed, vehicle=Vehicle(), spring_rate=DEFAULT_SPRING_RATE,
                    n_frequencies=4000):
-    """{rms_axle, rms_body, rms_seat, a_w_seat} in m/s^2: sqrt(integral |H|^2 G(f) df) over the ISO 8608 band.
+    """{rms_<dof>_m_s2, a_w_seat_m_s2}: sqrt(integral |H|^2 G(f) df) over the ISO 8608 band.
 
-    The spectral (random vibration) counterpart of simulate + comfort over a long run;
-    a_w_seat includes the ISO 2631-1 Wk weighting.
+    The spectral (random vibration) counterpart of simulate + comfort_metrics over a long
+    run, with the same key names; a_w_seat_m_s2 includes the ISO 2631-1 Wk weighting.
     """
     band_hz = speed * np.array([OMEGA_MIN, OMEGA_MAX]) / (2.0 * np.pi)
     f = np.geomspace(*band_hz, n_frequencies)
     road_psd = psd_temporal(f, road_class, speed)
     acc = acceleration_frf(f, vehicle, spring_rate)
     wk_seat = weighting_response(f, "k") * acc["seat"]
-    out = {f"rms_{dof}": float(np.sqrt(integrate.trapezoid(np.abs(h) ** 2 * road_psd, f)))
+    out = {f"rms_{dof}_m_s2": float(np.sqrt(integrate.trapezoid(np.abs(h) ** 2 * road_psd, f)))
            for dof, h in acc.items()}
-    out["a_w_seat"] = float(np.sqrt(integrate.trapezoid(np.abs(wk_seat) ** 2 * road_psd, f)))
+    out["a_w_seat_m_s2"] = float(np.sqrt(integrate.trapezoid(np.abs(wk_seat) ** 2 * road_psd, f)))
     return out
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from taichi_leaf import comfort
 from taichi_leaf import linear_model as lm
 from taichi_leaf.road import Road
 
@@ -97,7 +98,9 @@ def test_road_response_agrees_with_spectral_rms():
     spectral = lm.stationary_rms("B", 20.0)
     for dof in lm.DOFS:
         rms = np.sqrt(np.mean(out[f"acc_{dof}"][steady] ** 2))
-        assert rms == pytest.approx(spectral[f"rms_{dof}"], rel=0.03), dof
+        assert rms == pytest.approx(spectral[f"rms_{dof}_m_s2"], rel=0.03), dof
+    metrics = comfort.comfort_metrics(out["time_s"][steady], acc_seat=out["acc_seat"][steady])
+    assert metrics["a_w_seat_m_s2"] == pytest.approx(spectral["a_w_seat_m_s2"], rel=0.03)
 
 
 def test_static_deflection_is_weight_over_stiffness():
