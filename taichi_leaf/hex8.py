@@ -29,6 +29,7 @@ XI = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
 # Hourglass base vectors h_alpha at the nodes, shape (8, 4).
 H = np.column_stack([XI[:, 1] * XI[:, 2], XI[:, 2] * XI[:, 0], XI[:, 0] * XI[:, 1],
                      XI[:, 0] * XI[:, 1] * XI[:, 2]])
+_H = tuple(tuple(int(v) for v in row) for row in H)   # compile-time constants for the kernels
 GAUSS2 = XI / np.sqrt(3.0)   # 2x2x2 Gauss points (weights 1)
 
 
@@ -74,6 +75,7 @@ def element_geometry(xe, material):
     """Reference quantities of elements xe (m, 8, 3) for ``material``.
 
     Returns a dict: vol (m,), bgrad (m, 8, 3) uniform gradients, gamma (m, 8, 4) hourglass vectors,
+    hc (m, 4, 3) products h_alpha . X_j (gamma = (h - hc b) / 8, what the kernels store instead of gamma),
     R0 (m, 3, 3) element frame, hg (m, 9) hourglass stiffness coefficients, node_mass (m, 8) consistent
     row-sum lumped mass, lc (m,) characteristic length V / A_max.
     """
@@ -89,7 +91,8 @@ def element_geometry(xe, material):
         bint += np.einsum("eji,aj->eai", np.linalg.inv(J), dshape(g)) * detJ[:, None, None]
         node_mass += shape(g)[None, :] * detJ[:, None]
     bgrad = bint / vol[:, None, None]
-    gamma = (H[None] - np.einsum("eai,ak,ebi->ebk", xe, H, bgrad)) / 8
+    hc = np.einsum("eai,ak->eki", xe, H)                 # C[alpha, j] = h_alpha . X_j
+    gamma = (H[None] - np.einsum("eki,ebi->ebk", hc, bgrad)) / 8
     J0 = jacobians(xe, np.zeros(3))
     half = np.linalg.norm(J0, axis=1)                    # column norms: half-lengths a, b, c
     R0 = polar_rotation(J0 / half[:, None, :])
@@ -105,7 +108,7 @@ def element_geometry(xe, material):
     faces = xe[:, [[0, 4, 7, 3], [1, 2, 6, 5], [0, 1, 5, 4], [3, 7, 6, 2], [0, 3, 2, 1], [4, 5, 6, 7]]]
     area = 0.5 * np.linalg.norm(np.cross(faces[:, :, 2] - faces[:, :, 0], faces[:, :, 3] - faces[:, :, 1]), axis=-1)
     lc = vol / area.max(axis=1)
-    return dict(vol=vol, bgrad=bgrad, gamma=gamma, R0=R0, hg=hg, node_mass=node_mass * material.rho, lc=lc)
+    return dict(vol=vol, bgrad=bgrad, gamma=gamma, hc=hc, R0=R0, hg=hg, node_mass=node_mass * material.rho, lc=lc)
 
 
 def hourglass_stress(ql, hg):
@@ -127,6 +130,47 @@ def hourglass_stress(ql, hg):
     Q[:, 2, 2] = s_s * (g1 * ia + g2 * ib)
     Q[:, :, 3] = ql[:, :, 3] * np.column_stack([k4x, k4y, k4z])
     return Q
+
+
+def element_max_frequency(geo, material):
+    """Highest natural circular frequency of each free element with its lumped masses (m,) in rad/s.
+
+    Element eigenvalue bound (Irons): no assembled mode is faster than the fastest element. The one-point
+    part's nonzero eigenvalues are those of V C^1/2 B M^-1 B^T C^1/2 (6x6); the hourglass part's those of
+    G^1/2 K_hg G^1/2 with G = sum_a gamma_a gamma_a^T / m_a (12x12). The two mode sets decouple for
+    parallelepipeds, so the larger of the two is the element's highest frequency.
+    """
+    b, vol, m_a = geo["bgrad"], geo["vol"], geo["node_mass"]
+    n = len(vol)
+    B = np.zeros((n, 6, 8, 3))
+    for i in range(3):
+        B[:, i, :, i] = b[:, :, i]
+    for row, (j, k) in zip((3, 4, 5), ((1, 2), (0, 2), (0, 1))):   # yz, xz, xy engineering shear
+        B[:, row, :, j], B[:, row, :, k] = b[:, :, k], b[:, :, j]
+    B = B.reshape(n, 6, 24)
+    C = np.zeros((6, 6))
+    C[:3, :3] = material.lam
+    C[range(3), range(3)] += 2 * material.mu
+    C[range(3, 6), range(3, 6)] = material.mu
+    w, V = np.linalg.eigh(C)
+    Ch = V @ np.diag(np.sqrt(w)) @ V.T
+    minv = np.repeat(1.0 / m_a, 3, axis=1)
+    A = vol[:, None, None] * np.einsum("ij,ejk,ek,elk,lm->eim", Ch, B, minv, B, Ch)
+    w1 = np.linalg.eigvalsh(A)[:, -1]
+    G4 = np.einsum("eak,eal,ea->ekl", geo["gamma"], geo["gamma"], 1.0 / m_a)
+    K = np.zeros((n, 12, 12))
+    for c in range(3):
+        for k in range(4):
+            q = np.zeros((n, 3, 4))
+            q[:, c, k] = 1.0
+            K[:, :, 4 * c + k] = hourglass_stress(q, geo["hg"]).reshape(n, 12)
+    gw, gv = np.linalg.eigh(G4)
+    Gh4 = np.einsum("eij,ej,ekj->eik", gv, np.sqrt(np.maximum(gw, 0)), gv)
+    Gh = np.zeros((n, 12, 12))
+    for c in range(3):
+        Gh[:, 4 * c:4 * c + 4, 4 * c:4 * c + 4] = Gh4
+    w2 = np.linalg.eigvalsh(Gh @ K @ Gh)[:, -1]
+    return np.sqrt(np.maximum(w1, w2))
 
 
 def internal_forces(xe, geo, material):
@@ -156,9 +200,13 @@ def internal_forces(xe, geo, material):
 
 @ti.func
 def polar_rot(F):
-    """Rotation of F = R U by Newton's iteration R <- (R + R^-T)/2 (quadratic; F is near a rotation)."""
+    """Rotation of F = R U by Newton's iteration R <- (R + R^-T)/2.
+
+    Each iteration is objective and squares the error; F is within a small strain of a rotation, so
+    three iterations leave an error of order strain^8 (1e-16 at 1 % strain).
+    """
     R = F
-    for _ in ti.static(range(5)):
+    for _ in ti.static(range(3)):
         R = 0.5 * (R + R.inverse().transpose())
     return R
 
@@ -186,31 +234,45 @@ def hourglass_stress_ti(ql, hg):
 
 @ti.func
 def element_kinematics(st: ti.template(), e):
-    """F, Green-Lagrange E, PK2 S, local hourglass q and Q, frame Rc of element e."""
+    """F, Green-Lagrange E, PK2 S, frame Rc and local hourglass q, Q of element e.
+
+    q_alpha = sum_a gamma_alpha,a x_a is computed as (sum_a h_alpha,a x_a - F C_alpha) / 8, which needs
+    only the 12 numbers C = h . X per element instead of the 32 gammas.
+    """
     F = ti.Matrix.zero(ti.f64, 3, 3)
-    q = ti.Matrix.zero(ti.f64, 3, 4)
+    xh = ti.Matrix.zero(ti.f64, 3, 4)
     for a in ti.static(range(8)):
         xa = st.x[st.conn[e, a]]
         F += xa.outer_product(st.bgrad[e, a])
-        q += xa.outer_product(st.gam[e, a])
+        for k in ti.static(range(4)):
+            xh[:, k] += _H[a][k] * xa
     lam, mu = st.lam_mu[e][0], st.lam_mu[e][1]
     I = ti.Matrix.identity(ti.f64, 3)
     Ee = 0.5 * (F.transpose() @ F - I)
     S = lam * Ee.trace() * I + 2.0 * mu * Ee
     Rc = polar_rot(F) @ st.R0[e]
-    ql = Rc.transpose() @ q
+    ql = Rc.transpose() @ ((xh - F @ st.hc[e].transpose()) * 0.125)
     Ql = hourglass_stress_ti(ql, st.hg[e])
     return F, Ee, S, Rc, ql, Ql
 
 
 @ti.func
-def element_force(st: ti.template(), e):
-    """Write the 8 internal nodal forces of element e into st.fe[e, a]; returns det F."""
+def element_force(st: ti.template(), e, scatter: ti.template()):
+    """Internal nodal forces of element e: added to st.f (scatter) or written to st.fe[e, a]; returns det F.
+
+    f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q.
+    """
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    P = st.vol[e] * (F @ S)
     Qg = Rc @ Ql
+    P = st.vol[e] * (F @ S) - 0.125 * (Qg @ st.hc[e])
     for a in ti.static(range(8)):
-        st.fe[e, a] = P @ st.bgrad[e, a] + Qg @ st.gam[e, a]
+        fa = P @ st.bgrad[e, a]
+        for k in ti.static(range(4)):
+            fa += (0.125 * _H[a][k]) * Qg[:, k]
+        if ti.static(scatter):
+            st.f[st.conn[e, a]] += fa
+        else:
+            st.fe[e, a] = fa
     return F.determinant()
 
 
@@ -218,7 +280,6 @@ def element_force(st: ti.template(), e):
 def element_energy(st: ti.template(), e):
     """(strain energy of the constant part, hourglass energy) of element e, and its Cauchy stress."""
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    w_int = 0.5 * st.vol[e] * (S * Ee).sum()
-    w_hg = 0.5 * (ql * Ql).sum()
-    sigma = F @ S @ F.transpose() / F.determinant()
-    return w_int, w_hg, sigma
+    wi = 0.5 * st.vol[e] * (S * Ee).sum()
+    wh = 0.5 * (ql * Ql).sum()
+    return wi, wh, F @ S @ F.transpose() / F.determinant()

@@ -6,8 +6,9 @@ mass-proportional damping treated by the mid-point rule, x_{n+1} = x_n + dt v_{n
 Loop structure (see shared/reference/performance-notes.md): on the CPU a kernel launch costs more than a
 step of a leaf-spring mesh, so small meshes run many steps inside ONE kernel with a serial outer loop
 (``fused``); large meshes and GPUs launch a parallel element kernel and a parallel node kernel per step
-(``parallel``). Both use the same functions and give the same numbers. Element forces go to a per-element
-buffer and nodes gather them through a CSR incidence list, so no floating-point atomics are needed.
+(``parallel``). Both use the same functions and give the same numbers to round-off. Serial loops and GPUs
+scatter element forces straight into the nodes; parallel CPU loops write a per-element buffer that the
+nodes gather through a CSR incidence list, because CPU floating-point atomics cost ~1.6x.
 """
 
 import math
@@ -35,26 +36,32 @@ class InstabilityError(RuntimeError):
 @dataclass(frozen=True)
 class TimeStep:
     dt: float              # the step used (s)
-    dt_critical: float     # min over elements of L_c / c, before mass scaling (s)
+    dt_critical: float     # min over elements of 2 / omega_max, before mass scaling (s)
     dt_stable: float       # safety * critical step after mass scaling (s)
     element: int           # element that sets dt_critical
     added_mass: float      # kg added by mass scaling
     added_mass_percent: float
+    dt_lsdyna: float       # LS-DYNA's estimate min(V / A_max) / c, for comparison (s)
 
 
-def critical_time_step(geo, material):
-    """Element critical steps L_c / c with L_c = V / A_max (LS-DYNA solid elements)."""
-    return geo["lc"] / material.wave_speed
+def critical_time_step(geo, material, node_mass):
+    """Element critical steps 2 / omega_max with the element lumped masses ``node_mass`` (m, 8).
+
+    LS-DYNA's L_c / c (L_c = V / A_max) equals this for flat elements, but a one-point cube's volumetric
+    mode is sqrt((3 lam + 2 mu)/(lam + 2 mu)) = 1.36x faster than L_c / c says, which made meshes one
+    element thick unstable at 0.9 L_c / c; the eigenvalue bound is safe there too.
+    """
+    return 2.0 / hex8.element_max_frequency(dict(geo, node_mass=node_mass), material)
 
 
 def plan_time_step(geo, material, solver):
     """Time step, mass scaling (LS-DYNA DT2MS idea) and the added mass; refuses unstable requests."""
-    dt_e = critical_time_step(geo, material)
+    dt_e = critical_time_step(geo, material, geo["node_mass"])
     e_min = int(np.argmin(dt_e))
     dt_crit = float(dt_e[e_min])
     scale = np.ones(len(dt_e))
     if solver.mass_scaling_dt is not None:
-        # density factor that brings each element's safe step up to the target (c ~ rho^-1/2)
+        # density factor that brings each element's safe step up to the target (omega ~ rho^-1/2)
         scale = np.maximum(1.0, (solver.mass_scaling_dt / (solver.dt_safety * dt_e)) ** 2)
     dt_stable = float(solver.dt_safety * np.min(dt_e * np.sqrt(scale)))
     dt = dt_stable if solver.dt is None else solver.dt
@@ -64,7 +71,8 @@ def plan_time_step(geo, material, solver):
                          f"use a smaller dt or mass scaling (Solver.mass_scaling_dt)")
     base = geo["node_mass"].sum()
     added = float(((scale - 1.0) * geo["node_mass"].sum(axis=1)).sum())
-    return TimeStep(dt, dt_crit, dt_stable, e_min, added, 100.0 * added / base), scale
+    lsdyna = float(np.min(geo["lc"]) / material.wave_speed)
+    return TimeStep(dt, dt_crit, dt_stable, e_min, added, 100.0 * added / base, lsdyna), scale
 
 
 def _csr_incidence(hexes, n_nodes):
@@ -73,6 +81,38 @@ def _csr_incidence(hexes, n_nodes):
     ptr = np.zeros(n_nodes + 1, np.int32)
     np.add.at(ptr, flat + 1, 1)
     return np.cumsum(ptr).astype(np.int32), order.astype(np.int32)
+
+
+def _numpy_dtype(dtype):
+    return np.int32 if dtype == ti.i32 else np.float64
+
+
+class StatePack:
+    """The arrays of a State as one Taichi argument pack: kernels compile once per process, not per State.
+
+    (Taichi compiles a kernel anew for every distinct field it touches; ndarrays in an argpack are
+    arguments, so a new model of any size reuses the compiled kernels and the offline cache.)
+    """
+
+    vec3, ivec3 = ti.types.vector(3, ti.f64), ti.types.vector(3, ti.i32)
+    members = dict(
+        conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
+        R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
+        lam_mu=(ti.types.vector(2, ti.f64), 1), w_int=(ti.f64, 1), w_hg=(ti.f64, 1),
+        sigma=(ti.types.matrix(3, 3, ti.f64), 1), inc_ptr=(ti.i32, 1), inc=(ti.i32, 1),
+        X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
+        bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
+        load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
+        bad_element=(ti.i32, 1), sums=(ti.f64, 1))
+    type = ti.types.argpack(gravity=vec3, gravity_curve=ti.i32,
+                            **{k: ti.types.ndarray(dtype=d, ndim=n) for k, (d, n) in members.items()})
+
+    @classmethod
+    def make(cls, arrays, gravity, gravity_curve):
+        return cls.type(gravity=ti.Vector(list(gravity)), gravity_curve=int(gravity_curve), **arrays)
+
+
+Pack = StatePack.type
 
 
 class State:
@@ -102,68 +142,37 @@ class State:
         self.loop = loop or ("fused" if arch_cpu and ne <= FUSED_MAX_ELEMENTS else "parallel")
         if self.loop not in ("fused", "parallel"):
             raise ValueError(f"loop={self.loop!r}: use 'fused' or 'parallel'")
+        self.scatter = self.loop == "fused" or not arch_cpu
 
-        f64, vec3 = ti.f64, ti.types.vector(3, ti.f64)
-        self.conn = ti.field(ti.i32, shape=(ne, 8))
-        self.bgrad = ti.Vector.field(3, f64, shape=(ne, 8))
-        self.gam = ti.Vector.field(4, f64, shape=(ne, 8))
-        self.fe = ti.Vector.field(3, f64, shape=(ne, 8))
-        self.vol = ti.field(f64, shape=ne)
-        self.R0 = ti.Matrix.field(3, 3, f64, shape=ne)
-        self.hg = ti.Vector.field(9, f64, shape=ne)
-        self.lam_mu = ti.Vector.field(2, f64, shape=ne)
-        self.w_int = ti.field(f64, shape=ne)
-        self.w_hg = ti.field(f64, shape=ne)
-        self.sigma = ti.Matrix.field(3, 3, f64, shape=ne)
-        self.inc_ptr = ti.field(ti.i32, shape=nn + 1)
-        self.inc = ti.field(ti.i32, shape=8 * ne)
-        self.X = vec3.field(shape=nn)
-        self.x = vec3.field(shape=nn)
-        self.v = vec3.field(shape=nn)
-        self.m = ti.field(f64, shape=nn)
-        self.bc_kind = ti.Vector.field(3, ti.i32, shape=nn)
-        self.bc_curve = ti.Vector.field(3, ti.i32, shape=nn)
-        self.bc_scale = vec3.field(shape=nn)
-        self.load_curve = ti.Vector.field(3, ti.i32, shape=nn)
-        self.load_scale = vec3.field(shape=nn)
-        # per-node work accumulators (no atomics in the step loop): external, prescribed-motion, damping
-        self.w_node = vec3.field(shape=nn)
-        self.gravity = vec3.field(shape=())
-        self.gravity_curve = ti.field(ti.i32, shape=())
         tables = [c.table() for c in spec["curves"]] or [(0.0, 1.0, np.zeros(2))]
         n_tab = max(len(t[2]) for t in tables)
-        self.curve_tab = ti.field(f64, shape=(len(tables), n_tab))
-        self.curve_meta = ti.Vector.field(3, f64, shape=len(tables))   # t0, dt_table, n points
-        self.bad_element = ti.field(ti.i32, shape=())
-        self.sums = ti.field(f64, shape=8)   # energy reductions, see _sample
-
-        self.conn.from_numpy(hexes)
-        self.bgrad.from_numpy(geo["bgrad"])
-        self.gam.from_numpy(geo["gamma"])
-        self.vol.from_numpy(geo["vol"])
-        self.R0.from_numpy(geo["R0"])
-        self.hg.from_numpy(geo["hg"])
-        self.lam_mu.from_numpy(np.tile([material.lam, material.mu], (ne, 1)))
-        ptr, inc = _csr_incidence(hexes, nn)
-        self.inc_ptr.from_numpy(ptr)
-        self.inc.from_numpy(inc)
-        self.X.from_numpy(pts)
-        self.x.from_numpy(pts)
-        self.v.fill(0.0)
-        self.m.from_numpy(node_mass)
-        for name in ("bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale"):
-            getattr(self, name).from_numpy(spec[name])
-        self.gravity[None] = spec["gravity"].tolist()
-        self.gravity_curve[None] = spec["gravity_curve"]
         tab = np.zeros((len(tables), n_tab))
-        meta = np.zeros((len(tables), 3))
+        meta = np.zeros((len(tables), 3))   # t0, dt_table, number of points
         for k, (t0, dtab, vals) in enumerate(tables):
             tab[k, :len(vals)] = vals
             meta[k] = (t0, dtab, len(vals))
-        self.curve_tab.from_numpy(tab)
-        self.curve_meta.from_numpy(meta)
-        self.bad_element[None] = -1
-        self.w_node.fill(0.0)
+        ptr, inc = _csr_incidence(hexes, nn)
+        zeros3 = np.zeros((nn, 3))
+        data = dict(
+            conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
+            lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
+            w_int=np.zeros(ne), w_hg=np.zeros(ne), sigma=np.zeros((ne, 3, 3)),
+            inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
+            # per-element force buffer, used by the gather assembly only
+            fe=np.zeros((ne, 8, 3) if not self.scatter else (1, 8, 3)),
+            bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
+            load_curve=spec["load_curve"], load_scale=spec["load_scale"],
+            w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
+            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1), sums=np.zeros(8))
+        self.arrays = {}
+        for name, (dtype, ndim) in StatePack.members.items():
+            arr = ti.ndarray(dtype, np.shape(data[name])[:ndim])
+            arr.from_numpy(np.ascontiguousarray(data[name], dtype=_numpy_dtype(dtype)))
+            self.arrays[name] = arr
+            setattr(self, name, arr)
+        self.gravity = spec["gravity"]
+        self.gravity_curve = spec["gravity_curve"]
+        self.pack = StatePack.make(self.arrays, self.gravity, self.gravity_curve)
         self.time = 0.0
         self.step = 0
         self.energy0 = None
@@ -191,27 +200,28 @@ class State:
     def _start(self):
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""
         if not self._started:
-            _forces_parallel(self)
-            _half_step_back(self, self.time, self.dt)
+            _forces_parallel(self.pack, self.scatter)
+            _half_step_back(self.pack, self.scatter, self.time, self.dt)
             self._started = True
+            self.energy0 = None
+            self.energies()   # the reference total energy of the balance
 
     def internal_forces(self):
         """Assembled internal nodal forces (n, 3) at the current positions."""
-        _forces_parallel(self)
-        fe = self.fe.to_numpy()
-        f = np.zeros((self.n_nodes, 3))
-        np.add.at(f, self.mesh.hexes.ravel(), fe.reshape(-1, 3))
+        _internal_forces(self.pack, self.scatter)
+        f = self.f.to_numpy()
+        self.f.fill(0.0)   # scatter mode expects a zero buffer before the next element loop
         return f
 
     def element_results(self):
         """Per element: (strain energy of the constant part, hourglass energy, Cauchy stress (3, 3))."""
-        _eval_elements(self)
+        _eval_elements(self.pack, self.scatter)
         return self.w_int.to_numpy(), self.w_hg.to_numpy(), self.sigma.to_numpy()
 
     def energies(self):
         """Energy terms at the current time (J) and the balance error, as a dict."""
         self._start()
-        _sample(self, self.time, self.dt, self.solver.damping_alpha)
+        _sample(self.pack, self.scatter, self.time, self.dt, self.solver.damping_alpha)
         s = self.sums.to_numpy()
         e = dict(time_s=self.time, step=self.step, kinetic_J=s[0], internal_J=s[1], hourglass_J=s[2],
                  damping_J=s[5], external_work_J=s[3] + s[4])
@@ -229,21 +239,147 @@ class State:
             return
         self._start()
         if self.loop == "fused":
-            _run_fused(self, n_steps, self.time, self.dt, alpha)
+            _run_fused(self.pack, self.scatter, n_steps, self.time, self.dt, alpha)
         else:
             for k in range(n_steps):
-                _forces_parallel(self)
-                _update_parallel(self, self.time + k * self.dt, self.dt, alpha)
+                _forces_parallel(self.pack, self.scatter)
+                _update_parallel(self.pack, self.scatter, self.time + k * self.dt, self.dt, alpha)
         self.step += n_steps
         self.time += n_steps * self.dt
-        bad = self.bad_element[None]
+        bad = int(self.bad_element[0])
         if bad >= 0:
-            self.bad_element[None] = -1
+            self.bad_element[0] = -1
             raise InstabilityError(
                 f"element {bad} inverted (det F <= 0) within steps {self.step - n_steps}..{self.step} "
                 f"(t <= {self.time:.6g} s): likely causes are a load or prescribed motion too violent for the "
                 f"mesh, hourglass modes running away, or a time step too large (dt = {self.dt:.4g} s, stable "
                 f"{self.ts.dt_stable:.4g} s)", self.step, self.time)
+
+
+ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "damping_J", "external_work_J",
+                  "balance_error_J")
+
+
+def result_fields(st):
+    """Point and cell data of the current state for the VTU writer (names and units: README)."""
+    from .io import nodal_average, von_mises
+    _, _, sigma = st.element_results()
+    s6 = sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]]
+    vm = von_mises(s6)
+    point = dict(displacement=st.displacements(), velocity=st.velocities(),
+                 von_mises_nodal=nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy()))
+    cell = dict(von_mises=vm, stress=s6)
+    if "leaf_id" in st.mesh.cell_data:
+        cell["leaf_id"] = np.asarray(st.mesh.cell_data["leaf_id"])
+    return point, cell
+
+
+def run(st, duration, out_dir=None, vtu_every=None, progress=True, on_sample=None, label="run"):
+    """Advance ``duration`` seconds in chunks of Solver.energy_every steps.
+
+    Every chunk: an energy sample (appended to ``out_dir/energy.csv``, flushed), the instability checks
+    and ``on_sample(st, energies)``. Every ``vtu_every`` samples (and at the end) a VTU step under
+    ``out_dir/vtu`` with its .pvd index. Ctrl-C stops cleanly after the current chunk with everything
+    written so far kept. Returns (status, last energies), status 'done' or 'interrupted'; an unstable
+    run raises InstabilityError after closing its files.
+    """
+    from tqdm import tqdm
+
+    from .io import CSVAppender, VTUSeries
+
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration={duration!r}: must be > 0 s")
+    n_total = int(round(duration / st.dt))
+    chunk = st.solver.energy_every
+    csv = vtu = None
+    if out_dir is not None:
+        import pathlib
+        out = pathlib.Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        csv = CSVAppender(out / "energy.csv", ENERGY_COLUMNS)
+        if vtu_every:
+            vtu = VTUSeries(out / "vtu", st.mesh.points, st.mesh.hexes)
+    bar = tqdm(total=n_total, desc=label, unit="step", disable=not progress, dynamic_ncols=True)
+    status, done, samples, peak = "done", 0, 0, 0.0
+    e = st.energies()
+
+    def record(e):
+        if csv:
+            csv.append({k: e[k] for k in ENERGY_COLUMNS})
+        if vtu:
+            vtu.write(st.time, *result_fields(st))
+
+    try:
+        record(e)
+        while done < n_total:
+            try:
+                n = min(chunk, n_total - done)
+                st.advance(n)
+                done += n
+                samples += 1
+                e = st.energies()
+                peak = max(peak, e["kinetic_J"] + e["internal_J"] + e["hourglass_J"], abs(e["external_work_J"]))
+                _check_stable(st, e, peak)
+                if csv:
+                    csv.append({k: e[k] for k in ENERGY_COLUMNS})
+                if vtu and (samples % vtu_every == 0 or done == n_total):
+                    vtu.write(st.time, *result_fields(st))
+                if on_sample:
+                    on_sample(st, e)
+                bar.update(n)
+                bar.set_postfix_str(f"t = {st.time:.4g} s")
+            except KeyboardInterrupt:
+                status = "interrupted"
+                print(f"\n{label}: interrupted at step {st.step}, t = {st.time:.6g} s; output so far is kept")
+                break
+    finally:
+        bar.close()
+        if csv:
+            csv.close()
+        if vtu:
+            vtu.close()
+    return status, e
+
+
+def _check_stable(st, e, peak):
+    """Stop on non-finite energy or energy growing without input (balance error > 5 % of the peak)."""
+    when = f"at step {st.step}, t = {st.time:.6g} s"
+    if not all(math.isfinite(e[k]) for k in ("kinetic_J", "internal_J", "hourglass_J")):
+        raise InstabilityError(f"non-finite energy {when}: the time step (dt = {st.dt:.4g} s, stable "
+                               f"{st.ts.dt_stable:.4g} s) or a runaway load is the likely cause", st.step, st.time)
+    strain = e["internal_J"] + e["hourglass_J"]
+    if peak > 0 and abs(e["balance_error_J"]) > 0.05 * peak:
+        hg = e["hourglass_J"] / strain if strain > 0 else 0.0
+        cause = ("hourglass modes (hourglass energy is {:.0%} of the strain energy)".format(hg) if hg > 0.5
+                 else f"the time step (dt = {st.dt:.4g} s, stable {st.ts.dt_stable:.4g} s) or penetration")
+        raise InstabilityError(f"energy grows without input {when}: balance error {e['balance_error_J']:.4g} J "
+                               f"is {abs(e['balance_error_J']) / peak:.1%} of the peak energy; likely cause: {cause}",
+                               st.step, st.time)
+
+
+def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None):
+    """Dynamic relaxation to static equilibrium (Underwood's adaptive mass-proportional damping).
+
+    Damping alpha = 2 omega, omega^2 the Rayleigh quotient u.f_int / u.M.u of the current displacement
+    (critical damping of the mode it resembles, the lowest one for a static deflection). Stops when the
+    kinetic energy is below ``tol`` times the strain energy. Returns the last energy sample; raises
+    RuntimeError if it has not converged within ``max_steps``.
+    """
+    chunk = chunk or st.solver.energy_every
+    alpha, done = 0.0, 0
+    while done < max_steps:
+        st.advance(chunk, damping_alpha=alpha)
+        done += chunk
+        e = st.energies()
+        s = st.sums.to_numpy()
+        if s[7] > 0 and s[6] > 0:
+            alpha = 2.0 * math.sqrt(s[6] / s[7])
+        strain = e["internal_J"] + e["hourglass_J"]
+        if strain > 0 and e["kinetic_J"] < tol * strain and done > 2 * chunk:
+            e["residual_kinetic_ratio"] = e["kinetic_J"] / strain
+            return e
+    raise RuntimeError(f"relax: no equilibrium after {done} steps (t = {st.time:.4g} s): kinetic / strain "
+                       f"energy = {e['kinetic_J'] / max(strain, 1e-300):.3g} > tol = {tol:g}")
 
 
 # -------------------------------------------------------------------- kernels
@@ -268,29 +404,34 @@ def curve_value(st: ti.template(), cid, t):
 
 
 @ti.func
-def node_force(st: ti.template(), i):
-    f = ti.Vector.zero(ti.f64, 3)
-    for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
-        j = st.inc[k]
-        f += st.fe[j // 8, j % 8]
-    return f
+def node_force(st: ti.template(), scatter: ti.template(), i):
+    """Assembled internal force of node i; in scatter mode it also clears the buffer for the next step."""
+    fi = ti.Vector.zero(ti.f64, 3)
+    if ti.static(scatter):
+        fi = st.f[i]
+        st.f[i] = ti.Vector.zero(ti.f64, 3)
+    else:
+        for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
+            j = st.inc[k]
+            fi += st.fe[j // 8, j % 8]
+    return fi
 
 
 @ti.func
 def external_force(st: ti.template(), i, t):
-    g = st.gravity[None] * curve_value(st, st.gravity_curve[None], t)
-    f = st.m[i] * g
+    g = st.gravity * curve_value(st, st.gravity_curve, t)
+    fi = st.m[i] * g
     for c in ti.static(range(3)):
-        f[c] += st.load_scale[i][c] * curve_value(st, st.load_curve[i][c], t)
-    return f
+        fi[c] += st.load_scale[i][c] * curve_value(st, st.load_curve[i][c], t)
+    return fi
 
 
 @ti.func
-def node_update(st: ti.template(), i, t, dt, alpha):
+def node_update(st: ti.template(), scatter: ti.template(), i, t, dt, alpha):
     """Central-difference update of node i from time t to t + dt, with the work it implies."""
-    fint = node_force(st, i)
+    fint = node_force(st, scatter, i)
     fext = external_force(st, i, t)
-    m = st.m[i]
+    mi = st.m[i]
     h = 0.5 * alpha * dt
     w = st.w_node[i]
     for c in ti.static(range(3)):
@@ -298,7 +439,7 @@ def node_update(st: ti.template(), i, t, dt, alpha):
         vn = 0.0
         kind = st.bc_kind[i][c]
         if kind == 0:
-            vn = ((1.0 - h) * vo + dt * (fext[c] - fint[c]) / m) / (1.0 + h)
+            vn = ((1.0 - h) * vo + dt * (fext[c] - fint[c]) / mi) / (1.0 + h)
         elif kind == 1:
             xn = st.X[i][c] + st.bc_scale[i][c] * curve_value(st, st.bc_curve[i][c], t + dt)
             vn = (xn - st.x[i][c]) / dt
@@ -306,82 +447,90 @@ def node_update(st: ti.template(), i, t, dt, alpha):
             vn = st.bc_scale[i][c] * curve_value(st, st.bc_curve[i][c], t + 0.5 * dt)
         vbar = 0.5 * (vo + vn)
         w[0] += fext[c] * vbar * dt
-        w[2] += alpha * m * vbar * vbar * dt
+        w[2] += alpha * mi * vbar * vbar * dt
         if kind != 0:   # work of the reaction that enforces the prescribed motion
-            w[1] += (m * (vn - vo) / dt + fint[c] - fext[c] + alpha * m * vbar) * vbar * dt
+            w[1] += (mi * (vn - vo) / dt + fint[c] - fext[c] + alpha * mi * vbar) * vbar * dt
         st.v[i][c] = vn
         st.x[i][c] += dt * vn
     st.w_node[i] = w
 
 
 @ti.func
-def element_forces_checked(st: ti.template(), e):
-    if hex8.element_force(st, e) <= 0.0:
-        st.bad_element[None] = e
+def element_forces_checked(st: ti.template(), scatter: ti.template(), e):
+    if hex8.element_force(st, e, scatter) <= 0.0:
+        st.bad_element[0] = e
 
 
 @ti.kernel
-def _run_fused(st: ti.template(), n_steps: ti.i32, t0: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _run_fused(st: Pack, scatter: ti.template(), n_steps: ti.i32, t0: ti.f64, dt: ti.f64, alpha: ti.f64):
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
         for e in range(st.conn.shape[0]):
-            element_forces_checked(st, e)
+            element_forces_checked(st, scatter, e)
         for i in range(st.x.shape[0]):
-            node_update(st, i, t, dt, alpha)
+            node_update(st, scatter, i, t, dt, alpha)
 
 
 @ti.kernel
-def _forces_parallel(st: ti.template()):
+def _forces_parallel(st: Pack, scatter: ti.template()):
     for e in range(st.conn.shape[0]):
-        element_forces_checked(st, e)
+        element_forces_checked(st, scatter, e)
 
 
 @ti.kernel
-def _update_parallel(st: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _update_parallel(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
     for i in range(st.x.shape[0]):
-        node_update(st, i, t, dt, alpha)
+        node_update(st, scatter, i, t, dt, alpha)
 
 
 @ti.kernel
-def _half_step_back(st: ti.template(), t: ti.f64, dt: ti.f64):
+def _internal_forces(st: Pack, scatter: ti.template()):
+    for e in range(st.conn.shape[0]):
+        hex8.element_force(st, e, scatter)
     for i in range(st.x.shape[0]):
-        a = (external_force(st, i, t) - node_force(st, i)) / st.m[i]
+        st.f[i] = node_force(st, scatter, i)
+
+
+@ti.kernel
+def _half_step_back(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64):
+    for i in range(st.x.shape[0]):
+        a = (external_force(st, i, t) - node_force(st, scatter, i)) / st.m[i]
         for c in ti.static(range(3)):
             if st.bc_kind[i][c] == 0:
                 st.v[i][c] -= 0.5 * dt * a[c]
 
 
 @ti.kernel
-def _eval_elements(st: ti.template()):
+def _eval_elements(st: Pack, scatter: ti.template()):
     for e in range(st.conn.shape[0]):
-        w_int, w_hg, sigma = hex8.element_energy(st, e)
-        st.w_int[e], st.w_hg[e], st.sigma[e] = w_int, w_hg, sigma
+        wi, wh, sig = hex8.element_energy(st, e)
+        st.w_int[e], st.w_hg[e], st.sigma[e] = wi, wh, sig
 
 
 @ti.kernel
-def _sample(st: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
     """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u] at time t."""
     for k in range(8):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
-        hex8.element_force(st, e)
-        w_int, w_hg, sigma = hex8.element_energy(st, e)
-        st.sums[1] += w_int
-        st.sums[2] += w_hg
+        hex8.element_force(st, e, scatter)
+        wi, wh, sig = hex8.element_energy(st, e)
+        st.sums[1] += wi
+        st.sums[2] += wh
     for i in range(st.x.shape[0]):
-        fint = node_force(st, i)
-        m = st.m[i]
-        v = st.v[i]
+        fint = node_force(st, scatter, i)
+        mi = st.m[i]
+        vi = st.v[i]
         # full-step velocity v_n = v_{n-1/2} + dt/2 a_n on free components
-        a = (external_force(st, i, t) - fint) / m - alpha * v
+        a = (external_force(st, i, t) - fint) / mi - alpha * vi
         for c in ti.static(range(3)):
             if st.bc_kind[i][c] == 0:
-                v[c] += 0.5 * dt * a[c]
-        st.sums[0] += 0.5 * m * v.dot(v)
+                vi[c] += 0.5 * dt * a[c]
+        st.sums[0] += 0.5 * mi * vi.dot(vi)
         st.sums[3] += st.w_node[i][0]
         st.sums[4] += st.w_node[i][1]
         st.sums[5] += st.w_node[i][2]
         u = st.x[i] - st.X[i]
         st.sums[6] += u.dot(fint)
-        st.sums[7] += m * u.dot(u)
+        st.sums[7] += mi * u.dot(u)
