@@ -357,7 +357,7 @@ def _check_stable(st, e, peak):
                                st.step, st.time)
 
 
-def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None):
+def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None, on_sample=None):
     """Dynamic relaxation to static equilibrium (Underwood's adaptive mass-proportional damping).
 
     Damping alpha = 2 omega, omega^2 the Rayleigh quotient u.f_int / u.M.u of the current displacement
@@ -371,6 +371,8 @@ def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None):
         st.advance(chunk, damping_alpha=alpha)
         done += chunk
         e = st.energies()
+        if on_sample:
+            on_sample(st, e)
         s = st.sums.to_numpy()
         if s[7] > 0 and s[6] > 0:
             alpha = 2.0 * math.sqrt(s[6] / s[7])

@@ -1,0 +1,87 @@
+"""Benchmark of the hex8 step: element-cycles per second of the Taichi kernels and of the numpy baseline.
+
+One element-cycle = one element's force update plus the nodal update it implies. Both codes step the same
+block (5 mm steel hexes, one end fixed, a tip load) in the same process; figures are medians of repeats,
+after a warm-up that keeps kernel compilation out of them.
+"""
+
+import statistics
+import time
+
+import numpy as np
+
+from . import hex8, loads, mesh as meshmod
+from .config import Material, Solver
+
+
+def block_for(n_elements):
+    """A block of 5 mm hexes with about n_elements elements, 4:2:1 divisions."""
+    nz = max(1, round((n_elements / 8) ** (1 / 3)))
+    nx, ny = 4 * nz, 2 * nz
+    return meshmod.box_mesh(0.005 * nx, 0.005 * ny, 0.005 * nz, nx, ny, nz)
+
+
+def numpy_step(x, v, hexes, geo, material, mass, dt, fixed):
+    """One central-difference step the way a numpy user would write it (vectorised, np.add.at assembly)."""
+    fe = hex8.internal_forces(x[hexes], geo, material)[0]
+    f = np.zeros_like(x)
+    np.add.at(f, hexes.ravel(), fe.reshape(-1, 3))
+    v -= dt * f / mass[:, None]
+    v[fixed] = 0.0
+    x += dt * v
+
+
+def _median_rate(fn, n_elements, steps, repeats):
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(steps)
+        rates.append(n_elements * steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def bench_size(n_elements, loops=("fused", "parallel"), repeats=5, target_s=0.5, numpy_repeats=3):
+    from .solver import State
+
+    m = block_for(n_elements)
+    ne = m.n_elements
+    material = Material()
+    bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -100.0))]
+    out = dict(elements=ne, nodes=m.n_nodes)
+    for loop in loops:
+        st = State(m, material, bc, Solver(), loop=loop)
+        st.advance(2)                                   # warm-up: compile / load the kernels
+        t0 = time.perf_counter()
+        st.advance(3)
+        per_step = (time.perf_counter() - t0) / 3
+        steps = max(3, int(target_s / max(per_step, 1e-7)))
+        out[f"taichi_{loop}_cycles_per_s"] = _median_rate(st.advance, ne, steps, repeats)
+    out["taichi_cycles_per_s"] = max(out[f"taichi_{loop}_cycles_per_s"] for loop in loops)
+    out["taichi_best_loop"] = max(loops, key=lambda loop: out[f"taichi_{loop}_cycles_per_s"])
+
+    geo = hex8.element_geometry(m.points[m.hexes], material)
+    mass = np.zeros(m.n_nodes)
+    np.add.at(mass, m.hexes.ravel(), geo["node_mass"].ravel())
+    x, v = m.points.copy(), np.zeros_like(m.points)
+    fixed = m.node_sets["x0"]
+    dt = st.dt
+    step = lambda n: [numpy_step(x, v, m.hexes, geo, material, mass, dt, fixed) for _ in range(n)]
+    t0 = time.perf_counter()
+    step(1)
+    steps = max(1, int(target_s / (time.perf_counter() - t0)))
+    out["numpy_cycles_per_s"] = _median_rate(step, ne, steps, numpy_repeats)
+    out["ratio_taichi_over_numpy"] = out["taichi_cycles_per_s"] / out["numpy_cycles_per_s"]
+    return out
+
+
+def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repeats=5):
+    import platform
+
+    import taichi as ti
+
+    arch = ti.lang.impl.current_cfg().arch
+    if arch not in (ti.x64, ti.arm64):
+        loops = ("parallel",)   # the fused serial loop is a CPU strategy
+    results = [bench_size(n, loops, repeats) for n in sizes]
+    return dict(arch=str(arch).split(".")[-1], machine=platform.processor() or platform.machine(),
+                cpu_count=__import__("os").cpu_count(), results=results)

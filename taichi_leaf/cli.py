@@ -1,0 +1,161 @@
+"""Command line: ``taichi-leaf COMMAND ...`` (see ``taichi-leaf -h``).
+
+The Taichi backend is chosen here and only here (``--arch``), for the commands that run kernels.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _init(args):
+    import taichi_leaf
+    taichi_leaf.init(arch=args.arch, fp64=not args.fp32)
+
+
+def cmd_demo(args):
+    """Cantilever demo: a steel strip L/t = 40 with a smoothly ramped tip load, VTU + energy CSV."""
+    import numpy as np
+
+    from . import loads, mesh
+    from .config import Material, Solver
+    from .solver import State, relax, result_fields
+    from .io import VTUSeries, write_csv
+
+    _init(args)
+    L, t, b, P = 0.4, 0.01, 0.01, args.load
+    mat = Material()
+    m = mesh.box_mesh(L, b, t, 20 * args.nz, 1, args.nz)
+    st = State(m, mat, [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, P))], Solver(energy_every=500))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"demo: cantilever {L} x {b} x {t} m, {m.n_elements} hex8 ({args.nz} through the thickness), "
+          f"dt = {st.dt:.3g} s, arch {args.arch}")
+    history = []
+    with VTUSeries(out / "vtu", m.points, m.hexes) as vtu:
+        vtu.write(0.0, *result_fields(st))
+
+        def sample(st, e):
+            history.append(e)
+            if len(history) % 20 == 0:
+                vtu.write(st.time, *result_fields(st))
+
+        e = relax(st, tol=1e-9, on_sample=sample)
+        vtu.write(st.time, *result_fields(st))
+    cols = {k: np.array([h[k] for h in history]) for k in history[0] if k != "residual_kinetic_ratio"}
+    write_csv(out / "energy.csv", cols)
+    I = b * t ** 3 / 12
+    theory = P * L ** 3 / (3 * mat.E * I)
+    tip = st.displacements()[m.node_sets["x1"], 2].mean()
+    summary = dict(tip_deflection_m=tip, euler_bernoulli_m=theory, error=tip / theory - 1,
+                   residual_kinetic_ratio=e["residual_kinetic_ratio"], steps=st.step, out=str(out))
+    print(json.dumps(summary, indent=2))
+    print(f"ParaView: open {out / 'vtu' / 'results.pvd'}; figure: taichi-leaf render {out / 'vtu'} --out fig.png")
+    return 0
+
+
+def cmd_bench(args):
+    from .bench import run_benchmark
+
+    _init(args)
+    res = run_benchmark(sizes=args.sizes, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"arch {res['arch']}, {res['cpu_count']} CPUs")
+        print(f"{'elements':>9} {'taichi Mcyc/s':>14} {'loop':>9} {'numpy Mcyc/s':>13} {'ratio':>7}")
+        for r in res["results"]:
+            print(f"{r['elements']:9d} {r['taichi_cycles_per_s'] / 1e6:14.2f} {r['taichi_best_loop']:>9} "
+                  f"{r['numpy_cycles_per_s'] / 1e6:13.3f} {r['ratio_taichi_over_numpy']:7.1f}")
+    return 0
+
+
+def cmd_road(args):
+    from .road import Road, write_road_csv
+
+    road = Road(road_class=args.road_class, speed=args.speed, duration=args.duration, seed=args.seed, fs=args.fs)
+    t, x, z = road.profile()
+    write_road_csv(args.out, t, x, z)
+    print(f"{args.out}: ISO 8608 class {args.road_class}, {args.speed} m/s, {args.duration} s, seed {args.seed}, "
+          f"{len(t)} samples, RMS elevation {1000 * float((z ** 2).mean()) ** 0.5:.2f} mm")
+    return 0
+
+
+def cmd_comfort(args):
+    from .comfort import comfort_metrics, read_signals_csv
+
+    sig = read_signals_csv(args.signals)
+    res = comfort_metrics(sig["time_s"], sig.get("acc_axle"), sig.get("acc_body"), sig.get("acc_seat"),
+                          exposure_h=args.exposure_h)
+    if args.json:
+        print(json.dumps(res, indent=2, allow_nan=False))
+    else:
+        for k, v in res.items():
+            if k != "third_octave":
+                print(f"{k}: {v}")
+    return 0
+
+
+def cmd_render(args):
+    from viz.render import main as render_main
+
+    return render_main(args.rest)
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(prog="taichi-leaf", description="Explicit FE of multi-leaf springs with "
+                                 "interleaf friction, suspension coupling and whole-body vibration.")
+    ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu", "cuda", "vulkan"), help="Taichi backend")
+    ap.add_argument("--fp32", action="store_true", help="single precision (default float64)")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help=cmd_demo.__doc__)
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--nz", type=int, default=2, help="elements through the thickness")
+    p.add_argument("--load", type=float, default=-20.0, help="tip load in N (z)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("bench", help="element-cycles/s of the kernels against the numpy baseline")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("road", help="ISO 8608 road profile to CSV (time_s, x_m, road_m)")
+    p.add_argument("--class", dest="road_class", default="B")
+    p.add_argument("--speed", type=float, default=20.0, help="m/s")
+    p.add_argument("--duration", type=float, default=10.0, help="s")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--fs", type=float, default=1000.0, help="sampling rate, Hz")
+    p.add_argument("--out", default="road.csv")
+    p.set_defaults(func=cmd_road)
+
+    p = sub.add_parser("comfort", help="ISO 2631-1 metrics of a CSV: time_s, acc_axle, acc_body, acc_seat")
+    p.add_argument("signals")
+    p.add_argument("--exposure-h", type=float, default=8.0, help="daily exposure time, hours")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_comfort)
+
+    p = sub.add_parser("render", help="stress / contact-pressure figure from a run folder (see viz.render)",
+                       add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_render)
+    return ap
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    from .solver import InstabilityError
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"taichi-leaf {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except InstabilityError as e:
+        print(f"taichi-leaf {args.command}: unstable: {e}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""Every CLI command on a small case (the commands' own wiring; the physics is tested elsewhere)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from taichi_leaf import io
+from taichi_leaf.cli import main
+
+
+def test_demo_writes_vtu_series_and_energy_and_renders(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--nz", "1"]) == 0
+    summary = json.loads(capsys.readouterr().out.split("\n", 1)[1].rsplit("}", 1)[0] + "}")
+    assert abs(summary["error"]) < 0.02          # Euler-Bernoulli tip deflection
+    steps = io.read_series(out / "vtu")
+    assert len(steps) >= 2 and all(np.diff([s.time for s in steps]) > 0)
+    mesh = io.read_step(steps[-1].path)
+    assert {"displacement", "velocity", "von_mises_nodal"} <= set(mesh.point_data)
+    assert {"von_mises", "stress"} <= set(mesh.cell_data_dict)
+    energy = io.read_csv(out / "energy.csv")
+    assert {"kinetic_J", "internal_J", "hourglass_J", "balance_error_J"} <= set(energy)
+    fig = tmp_path / "fig.png"
+    assert main(["render", str(out / "vtu"), "--out", str(fig), "--exaggeration", "5"]) == 0
+    assert fig.stat().st_size > 10_000
+
+
+def test_bench_json_reports_both_codes_and_the_ratio(capsys):
+    assert main(["bench", "--sizes", "64", "--repeats", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    r = res["results"][0]
+    assert r["elements"] == 64
+    for key in ("taichi_cycles_per_s", "numpy_cycles_per_s"):
+        assert r[key] > 0
+    assert r["ratio_taichi_over_numpy"] == pytest.approx(r["taichi_cycles_per_s"] / r["numpy_cycles_per_s"])
+
+
+def test_road_and_comfort_commands(tmp_path, capsys):
+    road = tmp_path / "road.csv"
+    assert main(["road", "--class", "B", "--speed", "20", "--duration", "10", "--seed", "1",
+                 "--out", str(road)]) == 0
+    r = io.read_csv(road)
+    assert len(r["time_s"]) == 10_000 and np.std(r["road_m"]) > 0
+    t = np.arange(0, 20, 1e-3)
+    sig = tmp_path / "signals.csv"
+    io.write_csv(sig, {"time_s": t, "acc_seat": np.sin(2 * np.pi * 4 * t)})
+    capsys.readouterr()
+    assert main(["comfort", str(sig), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["a_w_seat_m_s2"] > 0 and "T_ratio" in res["skipped"]
+
+
+def test_cli_bad_input_is_a_clear_error(capsys):
+    assert main(["road", "--class", "Z", "--out", "/tmp/x.csv"]) == 2
+    assert "Z" in capsys.readouterr().err
