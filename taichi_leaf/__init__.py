@@ -34,7 +34,7 @@ def init(arch="cpu", fp64=True, threads=None, debug=False):
     import taichi as ti
 
     kwargs = dict(default_fp=ti.f64 if fp64 else ti.f32, default_ip=ti.i32,
-                  offline_cache=True, debug=debug, log_level=ti.WARN)
+                  offline_cache=True, debug=debug)
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout

@@ -74,6 +74,33 @@ def bench_size(n_elements, loops=("fused", "parallel"), repeats=5, target_s=0.5,
     return out
 
 
+def vtu_overhead(n_elements=1000, samples=60, repeats=5):
+    """Wall-time cost of VTU output at the default interval: run with and without it, same model.
+
+    The first (untimed) pass compiles the result kernels; the figure is the ratio of medians.
+    """
+    import tempfile
+
+    from .solver import DEFAULT_VTU_EVERY, State, run
+
+    m = block_for(n_elements)
+    bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -100.0))]
+    times = {False: [], True: []}
+    for k in range(repeats + 1):
+        for with_vtu in (False, True):
+            st = State(m, Material(), bc, Solver())
+            st.advance(2)
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                run(st, samples * st.solver.energy_every * st.dt, out_dir=tmp, progress=False,
+                    vtu_every=DEFAULT_VTU_EVERY if with_vtu else None)
+                if k:
+                    times[with_vtu].append(time.perf_counter() - t0)
+    base, with_io = statistics.median(times[False]), statistics.median(times[True])
+    return dict(elements=m.n_elements, steps_between_vtu=DEFAULT_VTU_EVERY * Solver().energy_every,
+                run_s=base, run_with_vtu_s=with_io, vtu_overhead_percent=100 * (with_io / base - 1))
+
+
 def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repeats=5):
     import platform
 
@@ -84,4 +111,4 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
         loops = ("parallel",)   # the fused serial loop is a CPU strategy
     results = [bench_size(n, loops, repeats) for n in sizes]
     return dict(arch=str(arch).split(".")[-1], machine=platform.processor() or platform.machine(),
-                cpu_count=__import__("os").cpu_count(), results=results)
+                cpu_count=__import__("os").cpu_count(), results=results, vtu_output=vtu_overhead())

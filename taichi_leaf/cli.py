@@ -68,6 +68,9 @@ def cmd_bench(args):
         for r in res["results"]:
             print(f"{r['elements']:9d} {r['taichi_cycles_per_s'] / 1e6:14.2f} {r['taichi_best_loop']:>9} "
                   f"{r['numpy_cycles_per_s'] / 1e6:13.3f} {r['ratio_taichi_over_numpy']:7.1f}")
+        io = res["vtu_output"]
+        print(f"VTU output every {io['steps_between_vtu']} steps, {io['elements']} elements: "
+              f"+{io['vtu_overhead_percent']:.1f} % wall time")
     return 0
 
 

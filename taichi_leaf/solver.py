@@ -22,7 +22,8 @@ from . import hex8, loads as loads_mod
 from .config import Material, Solver
 from .mesh import check_mesh
 
-FUSED_MAX_ELEMENTS = 20000   # above this a step outweighs two parallel launches on the CPU
+FUSED_MAX_ELEMENTS = 20000
+DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
 
 
 class InstabilityError(RuntimeError):

@@ -26,6 +26,31 @@ def test_demo_writes_vtu_series_and_energy_and_renders(tmp_path, capsys):
     assert fig.stat().st_size > 10_000
 
 
+def test_rendered_cantilever_stress_peaks_at_the_clamp(tmp_path):
+    """The solver's own cantilever: highest von Mises in the data and in the picture at the clamp."""
+    from test_viz import image, object_mask
+    from viz import render
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--nz", "2"]) == 0
+    mesh = io.read_step(io.read_series(out / "vtu")[-1].path)
+    vm = mesh.cell_data["von_mises"][0]
+    x_centre = mesh.points[mesh.cells[0].data].mean(axis=1)[:, 0]
+    assert x_centre[np.argmax(vm)] < 0.05 * 0.4                 # in the first 5 % of the length
+    png = tmp_path / "side.png"
+    drawn = render.render(out / "vtu", field="von_mises", out=png, view="side", exaggeration_z=5)
+    assert drawn["data_range"][1] == pytest.approx(vm.max() / 1e6)
+    img, mask = image(png), object_mask(image(png))
+    cols = np.flatnonzero(mask.any(axis=0))
+    third = (cols[-1] - cols[0]) // 3
+
+    def warmth(c0, c1):   # red minus blue: high at the hot end of the colour map
+        px = img[:, c0:c1][mask[:, c0:c1]]
+        return (px[:, 0] - px[:, 2]).mean()
+
+    assert warmth(cols[0], cols[0] + third) > warmth(cols[-1] - third, cols[-1]) + 50
+
+
 def test_bench_json_reports_both_codes_and_the_ratio(capsys):
     assert main(["bench", "--sizes", "64", "--repeats", "1", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)

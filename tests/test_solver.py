@@ -191,3 +191,14 @@ def test_bad_load_inputs_are_named():
         loads.Curve((0, 1, 1), (0, 1, 2))
     with pytest.raises(ValueError, match="Solver.damping_alpha"):
         Solver(damping_alpha=-1)
+
+
+def test_prescribed_velocity_moves_the_set_exactly_and_balances_energy():
+    m, _ = cantilever(1)
+    v_z = -0.02                                            # m/s, constant after a linear start
+    start = loads.Curve((0.0, 0.002, 1.0), (0.0, 1.0, 1.0))
+    st = State(m, MAT, [loads.Fixed("x0"), loads.Velocity("x1", "z", start, scale=v_z)], Solver(energy_every=100))
+    status, e = run(st, 0.01, progress=False)
+    expect = v_z * (0.01 - 0.001)                          # integral of the velocity history
+    assert np.allclose(st.displacements()[m.node_sets["x1"], 2], expect, rtol=1e-9)
+    assert abs(e["balance_error_J"]) < 0.01 * e["external_work_J"]
