@@ -101,7 +101,7 @@ def vtu_overhead(n_elements=1000, samples=60, repeats=5):
                 run_s=base, run_with_vtu_s=with_io, vtu_overhead_percent=100 * (with_io / base - 1))
 
 
-def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repeats=5):
+def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repeats=5, vtu_samples=60):
     import platform
 
     import taichi as ti
@@ -111,4 +111,5 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
         loops = ("parallel",)   # the fused serial loop is a CPU strategy
     results = [bench_size(n, loops, repeats) for n in sizes]
     return dict(arch=str(arch).split(".")[-1], machine=platform.processor() or platform.machine(),
-                cpu_count=__import__("os").cpu_count(), results=results, vtu_output=vtu_overhead())
+                cpu_count=__import__("os").cpu_count(), results=results,
+                vtu_output=vtu_overhead(samples=vtu_samples, repeats=repeats))

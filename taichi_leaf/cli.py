@@ -59,7 +59,7 @@ def cmd_bench(args):
     from .bench import run_benchmark
 
     _init(args)
-    res = run_benchmark(sizes=args.sizes, repeats=args.repeats)
+    res = run_benchmark(sizes=args.sizes, repeats=args.repeats, vtu_samples=args.vtu_samples)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -122,6 +122,8 @@ def build_parser():
     p = sub.add_parser("bench", help="element-cycles/s of the kernels against the numpy baseline")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--vtu-samples", type=int, default=60,
+                   help="length of the VTU-overhead run, in energy samples (200 steps each)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -52,13 +52,14 @@ def test_rendered_cantilever_stress_peaks_at_the_clamp(tmp_path):
 
 
 def test_bench_json_reports_both_codes_and_the_ratio(capsys):
-    assert main(["bench", "--sizes", "64", "--repeats", "1", "--json"]) == 0
+    assert main(["bench", "--sizes", "64", "--repeats", "1", "--vtu-samples", "3", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     r = res["results"][0]
     assert r["elements"] == 64
     for key in ("taichi_cycles_per_s", "numpy_cycles_per_s"):
         assert r[key] > 0
     assert r["ratio_taichi_over_numpy"] == pytest.approx(r["taichi_cycles_per_s"] / r["numpy_cycles_per_s"])
+    assert res["vtu_output"]["run_with_vtu_s"] > 0 and "vtu_overhead_percent" in res["vtu_output"]
 
 
 def test_road_and_comfort_commands(tmp_path, capsys):
