@@ -106,6 +106,25 @@ def cmd_render(args):
     return render_main(args.rest)
 
 
+def cmd_mesh(args):
+    """Mesh a spring TOML to VTU and print its summary (leaves, elements, nodes, mass, beam-theory rates)."""
+    from .spring import build_mesh, load_spring, summary, write_vtu
+
+    spring = load_spring(args.spring)
+    m = build_mesh(spring)
+    out = Path(args.out) if args.out else Path(args.spring).with_suffix(".vtu")
+    write_vtu(m, out)
+    s = summary(spring, m)
+    print(f"{out}: spring {s['name']!r}, {s['leaves']} leaves, {s['elements']} hex8, {s['nodes']} nodes, "
+          f"mass {s['mass_kg']:.2f} kg")
+    print(f"beam-theory rates: triangular plate {s['rate_triangular_plate_N_m'] / 1e3:.1f} kN/m, stepped stack "
+          f"frictionless {s['rate_stepped_frictionless_N_m'] / 1e3:.1f} kN/m, bonded "
+          f"{s['rate_stepped_bonded_N_m'] / 1e3:.0f} kN/m")
+    print("free-state centre gaps (nip) below leaves 1..n-1: "
+          + (", ".join(f"{1e3 * g:.2f}" for g in s["centre_gaps_m"]) or "none") + " mm")
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="taichi-leaf", description="Explicit FE of multi-leaf springs with "
                                  "interleaf friction, suspension coupling and whole-body vibration.")
@@ -141,6 +160,11 @@ def build_parser():
     p.add_argument("--exposure-h", type=float, default=8.0, help="daily exposure time, hours")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_comfort)
+
+    p = sub.add_parser("mesh", help=cmd_mesh.__doc__)
+    p.add_argument("spring", help="spring definition TOML (see meshes/default_7leaf.toml)")
+    p.add_argument("--out", help="VTU file (default: the TOML's name with .vtu)")
+    p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("render", help="stress / contact-pressure figure from a run folder (see viz.render)",
                        add_help=False)
