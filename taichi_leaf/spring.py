@@ -239,13 +239,12 @@ def spring_from_dict(data, name="spring"):
         material = Material(**values)
     except ValueError as e:
         raise SpringError("material", str(e).split("=", 1)[0].replace("Material.", ""), str(e)) from None
-    defaults = Spring.__dataclass_fields__
+    given = {"name": head.get("name", name), "notes": head.get("notes"), "eye_model": data.get("eyes", {}).get("model"),
+             "element_length": msh.get("element_length"), "n_thickness": msh.get("through_thickness"),
+             "n_width": msh.get("across_width")}
     return Spring(leaves=tuple(_leaf_from_table(d, k) for k, d in enumerate(leaves, 1)),
                   clamp_length=data["clamp"]["length"], material=material,
-                  name=head.get("name", name), notes=head.get("notes", ""), eye_model=data.get("eyes", {}).get("model", "end_face"),
-                  element_length=msh.get("element_length", defaults["element_length"].default),
-                  n_thickness=msh.get("through_thickness", defaults["n_thickness"].default),
-                  n_width=msh.get("across_width", defaults["n_width"].default))
+                  **{key: value for key, value in given.items() if value is not None})
 
 
 def load_spring(path):
