@@ -301,8 +301,8 @@ def stack_heights(spring):
     heights = [-top.thickness / 2]
     for above, leaf in zip(spring.leaves, spring.leaves[1:]):
         x_end = min(_end_x(leaf, leaf.thickness / 2), _end_x(above, -above.thickness / 2))
-        heights.append(min(surface_height(above, heights[-1], -above.thickness / 2, x)
-                           - surface_height(leaf, 0.0, leaf.thickness / 2, x) for x in (0.0, x_end)))
+        heights.append(float(min(surface_height(above, heights[-1], -above.thickness / 2, x)
+                           - surface_height(leaf, 0.0, leaf.thickness / 2, x) for x in (0.0, x_end))))
     return heights
 
 
@@ -310,6 +310,7 @@ def along_nodes(leaf, spring):
     """Arc-length node positions along a leaf with element boundaries at the clamp edges, and the
     index range (first, last) of the nodes within the clamp."""
     h, c = spring.element_length, spring.clamp_length
+    # The 1e-9 keeps a length that is a multiple of h (up to round-off) from getting an extra element.
     n_in = math.ceil(c / 2 / h - 1e-9)
     n_out = math.ceil((leaf.length - c) / 2 / h - 1e-9)
     s = np.concatenate([np.linspace(-leaf.length / 2, -c / 2, n_out + 1),
@@ -319,7 +320,7 @@ def along_nodes(leaf, spring):
 
 
 def build_mesh(spring):
-    """Structured hex8 mesh of the free leaves, separate bodies, with the sets listed in the module doc.
+    """Structured hex8 mesh of the free leaves (separate bodies, no shared nodes) with named sets.
 
     Node sets: 'leaf_k', 'clamp_k' (k = 1..n), 'clamp' (all leaves), 'clamp_top' (main leaf top),
     'clamp_bottom' (lowest leaf bottom), 'eye_front' (x < 0 end face of the main leaf), 'eye_rear'.
@@ -348,11 +349,11 @@ def build_mesh(spring):
         if k == 1:
             node_sets["eye_front"] = box.node_sets["x0"] + offset
             node_sets["eye_rear"] = box.node_sets["x1"] + offset
-        for side, name, layer in (("z1", "clamp_top", nz), ("z0", "clamp_bottom", 0)):
-            if k == (1 if side == "z1" else n):
-                node_sets[name] = np.where(in_clamp & (m == layer))[0] + offset
-                faces = box.face_sets[side]
-                face_sets[name] = faces[in_clamp[faces].all(axis=1)] + offset
+        surfaces = ([("clamp_top", "z1", nz)] if k == 1 else []) + ([("clamp_bottom", "z0", 0)] if k == n else [])
+        for name, side, layer in surfaces:
+            node_sets[name] = np.where(in_clamp & (m == layer))[0] + offset
+            faces = box.face_sets[side]
+            face_sets[name] = faces[in_clamp[faces].all(axis=1)] + offset
         offset += len(i)
     node_sets["clamp"] = np.concatenate([node_sets[f"clamp_{k}"] for k in range(1, n + 1)])
     points, hexes = np.concatenate(points), np.concatenate(hexes)
