@@ -59,6 +59,7 @@ class Solver:
         that they reach it (LS-DYNA DT2MS); the added mass is reported.
     damping_alpha: mass-proportional damping coefficient (1/s), f = -alpha m v; 0 = off.
     energy_every: steps between energy samples (and instability checks).
+    contact_search_every: steps between contact bucket searches (LS-DYNA BSORT).
     """
 
     dt: float = None
@@ -66,6 +67,7 @@ class Solver:
     mass_scaling_dt: float = None
     damping_alpha: float = 0.0
     energy_every: int = 200
+    contact_search_every: int = 10
 
     def __post_init__(self):
         if self.dt is not None:
@@ -78,3 +80,5 @@ class Solver:
                  "Solver.damping_alpha", self.damping_alpha, "must be >= 0 1/s")
         _require(int(self.energy_every) == self.energy_every and self.energy_every >= 1,
                  "Solver.energy_every", self.energy_every, "must be an integer >= 1")
+        _require(int(self.contact_search_every) == self.contact_search_every and self.contact_search_every >= 1,
+                 "Solver.contact_search_every", self.contact_search_every, "must be an integer >= 1")

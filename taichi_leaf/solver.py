@@ -12,16 +12,18 @@ nodes gather through a CSR incidence list, because CPU floating-point atomics co
 """
 
 import math
-import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
-from . import hex8, loads as loads_mod
+from . import contact as contact_mod, hex8, loads as loads_mod
 from .config import Material, Solver
+from .contact import cell_id, cell_of, contact_energy, contact_force, contact_gap, search_slave, segment_centroid
 from .mesh import check_mesh
 
+N_SUMS = 11                  # energy reductions, see _sample
 FUSED_MAX_ELEMENTS = 20000
 DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
 
@@ -104,13 +106,21 @@ class StatePack:
         X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
         load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
-        bad_element=(ti.i32, 1), sums=(ti.f64, 1))
-    type = ti.types.argpack(gravity=vec3, gravity_curve=ti.i32,
-                            **{k: ti.types.ndarray(dtype=d, ndim=n) for k, (d, n) in members.items()})
+        bad_element=(ti.i32, 1), sums=(ti.f64, 1),
+        # contact: master segments, slave nodes and their state, the bucket grid
+        seg_nodes=(ti.types.vector(4, ti.i32), 1), seg_set=(ti.i32, 1), seg_eps=(ti.f64, 1),
+        sl_node=(ti.i32, 1), sl_target=(ti.i32, 1), sl_pair=(ti.i32, 1), sl_area=(ti.f64, 1),
+        pair_par=(ti.types.vector(5, ti.f64), 1), sl_seg=(ti.i32, 1), sl_xi=(ti.types.vector(2, ti.f64), 1),
+        sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1), sl_wfric=(ti.f64, 1),
+        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1))
+    scalars = dict(gravity=vec3, gravity_curve=ti.i32, grid_origin=vec3, grid_cell=ti.f64, grid_dims=ivec3,
+                   search_radius=ti.f64)
+    type = ti.types.argpack(**scalars, **{k: ti.types.ndarray(dtype=d, ndim=n) for k, (d, n) in members.items()})
 
     @classmethod
-    def make(cls, arrays, gravity, gravity_curve):
-        return cls.type(gravity=ti.Vector(list(gravity)), gravity_curve=int(gravity_curve), **arrays)
+    def make(cls, arrays, **scalars):
+        vals = {k: ti.Vector(list(v)) if np.ndim(v) else v for k, v in scalars.items()}
+        return cls.type(**vals, **arrays)
 
 
 Pack = StatePack.type
@@ -119,7 +129,8 @@ Pack = StatePack.type
 class State:
     """Owns the Taichi fields of one model: mesh geometry, nodal state, loads and energy accumulators."""
 
-    def __init__(self, mesh, material=Material(), loads=(), solver=Solver(), loop=None):
+    def __init__(self, mesh, material=Material(), loads=(), solver=Solver(), contact=(), loop=None,
+                 resolve_penetration=False, penetration_tol=None):
         import taichi_leaf
         if not taichi_leaf.is_initialised():
             raise RuntimeError("call taichi_leaf.init(arch=...) before building a State")
@@ -164,16 +175,29 @@ class State:
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
             w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
-            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1), sums=np.zeros(8))
+            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1), sums=np.zeros(N_SUMS))
+        self.contact = list(contact)
+        cdata = contact_mod.compile_contact(mesh, self.contact, material, geo["vol"]) or contact_mod.empty_contact()
+        self.contact_data = cdata
+        ns, nseg = len(cdata["sl_node"]), len(cdata["seg_nodes"])
+        ncell = int(np.prod(cdata["grid_dims"]))
+        data.update({k: cdata[k] for k in ("seg_nodes", "seg_set", "seg_eps", "sl_node", "sl_target", "sl_pair",
+                                           "sl_area", "pair_par")})
+        data.update(sl_seg=np.full(ns, -1), sl_xi=np.zeros((ns, 2)), sl_ft=np.zeros((ns, 3)), sl_fn=np.zeros(ns),
+                    sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_state=np.zeros(ns), sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
+                    grid_start=np.zeros(ncell + 1), grid_segs=np.zeros(nseg), grid_cursor=np.zeros(ncell))
         self.arrays = {}
         for name, (dtype, ndim) in StatePack.members.items():
             arr = ti.ndarray(dtype, np.shape(data[name])[:ndim])
             arr.from_numpy(np.ascontiguousarray(data[name], dtype=_numpy_dtype(dtype)))
             self.arrays[name] = arr
             setattr(self, name, arr)
-        self.gravity = spec["gravity"]
-        self.gravity_curve = spec["gravity_curve"]
-        self.pack = StatePack.make(self.arrays, self.gravity, self.gravity_curve)
+        self.pack = StatePack.make(self.arrays, gravity=spec["gravity"], gravity_curve=int(spec["gravity_curve"]),
+                                   grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
+                                   grid_dims=[int(d) for d in cdata["grid_dims"]],
+                                   search_radius=float(cdata["search_radius"]))
+        self.resolve_penetration = resolve_penetration
+        self.penetration_tol = penetration_tol
         self.time = 0.0
         self.step = 0
         self.energy0 = None
@@ -201,11 +225,43 @@ class State:
     def _start(self):
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""
         if not self._started:
-            _forces_parallel(self.pack, self.scatter)
+            if self.contact:
+                _search_parallel(self.pack, self.scatter)
+                self._check_initial_penetration()
+            _forces_parallel(self.pack, self.scatter, self.dt, 0)
             _half_step_back(self.pack, self.scatter, self.time, self.dt)
             self._started = True
             self.energy0 = None
             self.energies()   # the reference total energy of the balance
+
+    def _check_initial_penetration(self):
+        """Warn (naming node, pair and depth) about slave nodes that start inside a master surface;
+        with resolve_penetration=True move them onto it (reference and current position)."""
+        _contact_gaps(self.pack, self.scatter)
+        gap = self.sl_gap.to_numpy()
+        nodes = self.contact_data["sl_node"]
+        tol = self.penetration_tol
+        if tol is None:   # default: 1 % of the smallest element size next to contact
+            tol = 0.01 * float(np.cbrt(self.vol.to_numpy().min()))
+        bad = np.where(gap < -tol)[0]
+        if not len(bad):
+            return
+        worst = bad[np.argmin(gap[bad])]
+        pair = self.contact[self.contact_data["sl_pair"][worst]]
+        msg = (f"{len(bad)} contact nodes start inside their master surface beyond {tol:.3g} m; deepest: node "
+               f"{nodes[worst]} at {self.mesh.points[nodes[worst]].round(6).tolist()} m, {-gap[worst]:.4g} m deep "
+               f"(pair {pair.a!r} / {pair.b!r})")
+        if not self.resolve_penetration:
+            warnings.warn(msg + "; pass resolve_penetration=True to move them onto the surface", stacklevel=3)
+            return
+        x = self.x.to_numpy()
+        normals = self.sl_n.to_numpy()
+        for k in bad:
+            x[nodes[k]] -= gap[k] * normals[k]
+        self.x.from_numpy(x)
+        self.X.from_numpy(x)
+        self.mesh.points = x.copy()
+        warnings.warn(msg + "; moved onto the surface", stacklevel=3)
 
     def internal_forces(self):
         """Assembled internal nodal forces (n, 3) at the current positions."""
@@ -225,8 +281,9 @@ class State:
         _sample(self.pack, self.scatter, self.time, self.dt, self.solver.damping_alpha)
         s = self.sums.to_numpy()
         e = dict(time_s=self.time, step=self.step, kinetic_J=s[0], internal_J=s[1], hourglass_J=s[2],
-                 damping_J=s[5], external_work_J=s[3] + s[4])
-        total = e["kinetic_J"] + e["internal_J"] + e["hourglass_J"] + e["damping_J"]
+                 contact_J=s[8], friction_J=s[9], damping_J=s[5] + s[10], external_work_J=s[3] + s[4])
+        total = sum(e[k] for k in ("kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
+                                   "damping_J"))
         if self.energy0 is None:
             self.energy0 = total
         e["balance_error_J"] = total - self.energy0 - e["external_work_J"]
@@ -239,11 +296,14 @@ class State:
         if n_steps <= 0:
             return
         self._start()
+        every = self.solver.contact_search_every
         if self.loop == "fused":
-            _run_fused(self.pack, self.scatter, n_steps, self.time, self.dt, alpha)
+            _run_fused(self.pack, self.scatter, n_steps, self.time, self.dt, alpha, self.step, every)
         else:
             for k in range(n_steps):
-                _forces_parallel(self.pack, self.scatter)
+                if self.contact and (self.step + k) % every == 0:
+                    _search_parallel(self.pack, self.scatter)
+                _forces_parallel(self.pack, self.scatter, self.dt, 1)
                 _update_parallel(self.pack, self.scatter, self.time + k * self.dt, self.dt, alpha)
         self.step += n_steps
         self.time += n_steps * self.dt
@@ -257,8 +317,8 @@ class State:
                 f"{self.ts.dt_stable:.4g} s)", self.step, self.time)
 
 
-ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "damping_J", "external_work_J",
-                  "balance_error_J")
+ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
+                  "damping_J", "external_work_J", "balance_error_J")
 
 
 def result_fields(st):
@@ -408,12 +468,10 @@ def curve_value(st: ti.template(), cid, t):
 
 @ti.func
 def node_force(st: ti.template(), scatter: ti.template(), i):
-    """Assembled internal force of node i; in scatter mode it also clears the buffer for the next step."""
-    fi = ti.Vector.zero(ti.f64, 3)
-    if ti.static(scatter):
-        fi = st.f[i]
-        st.f[i] = ti.Vector.zero(ti.f64, 3)
-    else:
+    """Assembled internal + contact force of node i; clears the scatter buffer st.f for the next step."""
+    fi = st.f[i]
+    st.f[i] = ti.Vector.zero(ti.f64, 3)
+    if ti.static(not scatter):
         for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
             j = st.inc[k]
             fi += st.fe[j // 8, j % 8]
@@ -464,21 +522,59 @@ def element_forces_checked(st: ti.template(), scatter: ti.template(), e):
         st.bad_element[0] = e
 
 
+@ti.func
+def contact_search(st: ti.template()):
+    """Bucket-sort the master segments into the grid (counting sort), then search every slave node."""
+    for c in range(st.grid_cursor.shape[0]):
+        st.grid_cursor[c] = 0
+    for s in range(st.seg_nodes.shape[0]):
+        ti.atomic_add(st.grid_cursor[cell_id(st, cell_of(st, segment_centroid(st, s)))], 1)
+    ti.loop_config(serialize=True)
+    for c in range(st.grid_cursor.shape[0]):
+        if c == 0:
+            st.grid_start[0] = 0
+        st.grid_start[c + 1] = st.grid_start[c] + st.grid_cursor[c]
+        st.grid_cursor[c] = st.grid_start[c]
+    for s in range(st.seg_nodes.shape[0]):
+        j = ti.atomic_add(st.grid_cursor[cell_id(st, cell_of(st, segment_centroid(st, s)))], 1)
+        st.grid_segs[j] = s
+    for k in range(st.sl_node.shape[0]):
+        search_slave(st, k)
+
+
 @ti.kernel
-def _run_fused(st: Pack, scatter: ti.template(), n_steps: ti.i32, t0: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _run_fused(st: Pack, scatter: ti.template(), n_steps: ti.i32, t0: ti.f64, dt: ti.f64, alpha: ti.f64,
+               step0: ti.i32, search_every: ti.i32):
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
         for e in range(st.conn.shape[0]):
             element_forces_checked(st, scatter, e)
+        if (step0 + s) % search_every == 0:
+            contact_search(st)
+        for k in range(st.sl_node.shape[0]):
+            contact_force(st, k, dt, 1)
         for i in range(st.x.shape[0]):
             node_update(st, scatter, i, t, dt, alpha)
 
 
 @ti.kernel
-def _forces_parallel(st: Pack, scatter: ti.template()):
+def _forces_parallel(st: Pack, scatter: ti.template(), dt: ti.f64, commit: ti.i32):
     for e in range(st.conn.shape[0]):
         element_forces_checked(st, scatter, e)
+    for k in range(st.sl_node.shape[0]):
+        contact_force(st, k, dt, commit)
+
+
+@ti.kernel
+def _contact_gaps(st: Pack, scatter: ti.template()):
+    for k in range(st.sl_node.shape[0]):
+        contact_gap(st, k)
+
+
+@ti.kernel
+def _search_parallel(st: Pack, scatter: ti.template()):
+    contact_search(st)
 
 
 @ti.kernel
@@ -513,14 +609,20 @@ def _eval_elements(st: Pack, scatter: ti.template()):
 
 @ti.kernel
 def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
-    """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u] at time t."""
-    for k in range(8):
+    """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u, W_contact (stored),
+    W_friction, W_contact_damping] at time t."""
+    for k in range(st.sums.shape[0]):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
         hex8.element_force(st, e, scatter)
         wi, wh, sig = hex8.element_energy(st, e)
         st.sums[1] += wi
         st.sums[2] += wh
+    for k in range(st.sl_node.shape[0]):
+        contact_force(st, k, dt, 0)
+        st.sums[8] += contact_energy(st, k)
+        st.sums[9] += st.sl_wfric[k]
+        st.sums[10] += st.sl_wdamp[k]
     for i in range(st.x.shape[0]):
         fint = node_force(st, scatter, i)
         mi = st.m[i]

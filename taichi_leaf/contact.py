@@ -1,0 +1,350 @@
+"""Surface-to-surface penalty contact with Coulomb friction (stick phase + return mapping).
+
+* Search: the master segments are bucket-sorted by centroid into a uniform grid whose cell is at least
+  a segment's diagonal plus the search margin, so a slave node finds every candidate in its own and the
+  26 neighbouring cells: cost linear in the number of faces. Re-done every ``search_every`` steps; in
+  between each slave node re-projects onto the segment it found (leaves slide far less than a segment).
+* Normal: node-to-segment penalty, both passes for a symmetric pair. LS-DYNA's segment stiffness
+  k = f K A^2 / V (SOFT = 0) is used per unit area, eps = f K A / V, times the slave node's tributary area:
+  the same as LS-DYNA in the interior of a regular mesh, consistent at edges and across non-matching
+  meshes (the contact patch test needs it). Optional viscous damping in % of critical.
+* Friction: an elastic tangential spring (stiffness = the normal one) with return mapping onto the
+  Coulomb cone, mu from the paper's eq. (2); mu_s < mu_k works as well as mu_s >= mu_k.
+* Energy: stored (normal + tangential spring) energy is recoverable; friction and contact damping
+  dissipation are accumulated per slave node; both enter the energy balance.
+"""
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from .mesh import HEX_FACES
+
+TABLE2 = Path(__file__).with_name("data") / "paper_table2_friction.csv"
+
+
+def friction_coefficient(mu_s, mu_k, gamma, v_rel):
+    """mu = mu_k + (mu_s - mu_k) exp(-gamma v_rel): paper eq. (2) (LS-DYNA FS, FD, DC)."""
+    return mu_k + (mu_s - mu_k) * np.exp(-gamma * np.abs(v_rel))
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Friction law of eq. (2): static mu_s, kinetic mu_k, decay gamma (s/m); sigmas kept for studies."""
+
+    mu_s: float = 0.0
+    mu_k: float = None
+    gamma: float = 0.0
+    sigma_mu_s: float = 0.0
+    sigma_mu_k: float = 0.0
+    name: str = "custom"
+
+    def __post_init__(self):
+        if self.mu_k is None:
+            object.__setattr__(self, "mu_k", self.mu_s)
+        for key in ("mu_s", "mu_k", "gamma"):
+            val = getattr(self, key)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"Friction.{key}={val!r}: must be a finite number >= 0")
+
+    def mu(self, v_rel):
+        return friction_coefficient(self.mu_s, self.mu_k, self.gamma, v_rel)
+
+
+# The paper gives no decay coefficient; its stand measured no speed effect between 0.05 and 0.35 mm/s.
+# gamma = 20 s/m puts the half-way point (gamma v = 0.7) at 35 mm/s, a typical leaf sliding speed on the
+# road, so the static value acts at reversals and the kinetic one while the leaves slide.
+DEFAULT_GAMMA = 20.0
+
+
+def friction_presets():
+    """The paper's Table 2 surface conditions: name -> Friction (with standard deviations)."""
+    out = {}
+    with open(TABLE2, newline="") as fh:
+        for row in csv.DictReader(fh):
+            out[row["surface_condition"]] = Friction(
+                mu_s=float(row["mu_static"]), mu_k=float(row["mu_kinetic"]), gamma=DEFAULT_GAMMA,
+                sigma_mu_s=float(row["sigma_mu_static"]), sigma_mu_k=float(row["sigma_mu_kinetic"]),
+                name=row["surface_condition"])
+    return out
+
+
+def friction_preset(name, gamma=None):
+    presets = friction_presets()
+    if name not in presets:
+        raise ValueError(f"unknown friction preset {name!r}; choose one of {', '.join(presets)}")
+    f = presets[name]
+    if gamma is not None:
+        f = Friction(f.mu_s, f.mu_k, gamma, f.sigma_mu_s, f.sigma_mu_k, f.name)
+    return f
+
+
+@dataclass(frozen=True)
+class ContactPair:
+    """Contact between face sets ``a`` and ``b`` (both passes unless symmetric=False: a's nodes on b).
+
+    penalty_scale: LS-DYNA SLSFAC (0.1); damping_percent: viscous damping in % of critical (VDC).
+    """
+
+    a: str
+    b: str
+    friction: Friction = field(default_factory=Friction)
+    penalty_scale: float = 0.1
+    damping_percent: float = 0.0
+    symmetric: bool = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.penalty_scale) and self.penalty_scale > 0):
+            raise ValueError(f"ContactPair.penalty_scale={self.penalty_scale!r}: must be > 0")
+        if not (math.isfinite(self.damping_percent) and 0 <= self.damping_percent <= 100):
+            raise ValueError(f"ContactPair.damping_percent={self.damping_percent!r}: must lie in [0, 100]")
+
+
+def _face_owner(hexes, faces):
+    """Element owning each quad of ``faces`` (matched on the sorted node ids)."""
+    owner = {}
+    for e, h in enumerate(hexes):
+        for f in HEX_FACES:
+            owner[tuple(sorted(h[f]))] = e
+    out = np.empty(len(faces), np.int32)
+    for k, q in enumerate(faces):
+        key = tuple(sorted(q))
+        if key not in owner:
+            raise ValueError(f"face {k} {list(q)} is not a face of any element")
+        out[k] = owner[key]
+    return out
+
+
+def _quad_areas(points, faces):
+    p = points[faces]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1]), axis=1)
+
+
+def compile_contact(mesh, pairs, material, vol):
+    """Arrays for the kernels from ContactPair objects; errors name the pair and the face set."""
+    points = np.asarray(mesh.points, float)
+    seg_nodes, seg_set, seg_eps, sl_node, sl_target, sl_pair, sl_area = [], [], [], [], [], [], []
+    params, diag = [], 0.0
+    n_sets = 0
+    for p, pair in enumerate(pairs):
+        try:
+            fa, fb = np.asarray(mesh.face_set(pair.a)), np.asarray(mesh.face_set(pair.b))
+        except KeyError as err:
+            raise ValueError(f"contact pair {p} ({pair.a!r} / {pair.b!r}): {err.args[0]}") from None
+        fr = pair.friction
+        params.append((fr.mu_s, fr.mu_k, fr.gamma, pair.damping_percent / 100.0, 2.0 if pair.symmetric else 1.0))
+        passes = [(fa, fb), (fb, fa)] if pair.symmetric else [(fa, fb)]
+        for slave_faces, master_faces in passes:
+            owner = _face_owner(mesh.hexes, master_faces)
+            area = _quad_areas(points, master_faces)
+            seg_nodes.append(master_faces)
+            seg_set.append(np.full(len(master_faces), n_sets, np.int32))
+            seg_eps.append(pair.penalty_scale * material.bulk * area / vol[owner])
+            pm = points[master_faces]
+            diag = max(diag, np.linalg.norm(pm[:, 2] - pm[:, 0], axis=1).max(),
+                       np.linalg.norm(pm[:, 3] - pm[:, 1], axis=1).max())
+            nodes = np.unique(slave_faces)
+            trib = np.zeros(len(points))
+            np.add.at(trib, slave_faces.ravel(), np.repeat(_quad_areas(points, slave_faces) / 4, 4))
+            sl_node.append(nodes)
+            sl_target.append(np.full(len(nodes), n_sets, np.int32))
+            sl_pair.append(np.full(len(nodes), p, np.int32))
+            sl_area.append(trib[nodes])
+            n_sets += 1
+    if not pairs:
+        return None
+    seg_nodes = np.concatenate(seg_nodes).astype(np.int32)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    cell = 1.5 * diag
+    margin = 0.5 * (hi - lo) + 2 * cell     # room for the model to move before positions clamp
+    origin = lo - margin
+    dims = np.maximum(1, np.ceil((hi - lo + 2 * margin) / cell)).astype(int)
+    return dict(seg_nodes=seg_nodes, seg_set=np.concatenate(seg_set), seg_eps=np.concatenate(seg_eps),
+                sl_node=np.concatenate(sl_node).astype(np.int32), sl_target=np.concatenate(sl_target),
+                sl_pair=np.concatenate(sl_pair), sl_area=np.concatenate(sl_area),
+                pair_par=np.array(params, float), grid_origin=origin, grid_cell=cell, grid_dims=dims,
+                search_radius=cell)
+
+
+def empty_contact():
+    """Placeholder arrays (one inactive entry) so models without contact share the kernels."""
+    return dict(seg_nodes=np.zeros((1, 4), np.int32), seg_set=np.full(1, -1, np.int32), seg_eps=np.zeros(1),
+                sl_node=np.zeros(1, np.int32), sl_target=np.full(1, -2, np.int32), sl_pair=np.zeros(1, np.int32),
+                sl_area=np.zeros(1), pair_par=np.zeros((1, 5)), grid_origin=np.zeros(3), grid_cell=1.0,
+                grid_dims=np.ones(3, int), search_radius=0.0)
+
+
+# -------------------------------------------------------------------- Taichi
+
+@ti.func
+def quad_point(st: ti.template(), s, xi, eta):
+    """Position, tangents and shape values of segment s at (xi, eta)."""
+    N = ti.Vector([(1 - xi) * (1 - eta), (1 + xi) * (1 - eta), (1 + xi) * (1 + eta), (1 - xi) * (1 + eta)]) * 0.25
+    dxi = ti.Vector([-(1 - eta), (1 - eta), (1 + eta), -(1 + eta)]) * 0.25
+    deta = ti.Vector([-(1 - xi), -(1 + xi), (1 + xi), (1 - xi)]) * 0.25
+    p = ti.Vector.zero(ti.f64, 3)
+    t1 = ti.Vector.zero(ti.f64, 3)
+    t2 = ti.Vector.zero(ti.f64, 3)
+    for a in ti.static(range(4)):
+        xa = st.x[st.seg_nodes[s][a]]
+        p += N[a] * xa
+        t1 += dxi[a] * xa
+        t2 += deta[a] * xa
+    return p, t1, t2, N
+
+
+@ti.func
+def project(st: ti.template(), s, xs):
+    """Closest point of bilinear segment s to xs: Gauss-Newton in (xi, eta), clamped to the segment."""
+    xi, eta = 0.0, 0.0
+    for _ in ti.static(range(4)):
+        p, t1, t2, N = quad_point(st, s, xi, eta)
+        r = xs - p
+        a11, a12, a22 = t1.dot(t1), t1.dot(t2), t2.dot(t2)
+        b1, b2 = t1.dot(r), t2.dot(r)
+        det = a11 * a22 - a12 * a12
+        if det > 0:
+            xi = ti.min(1.0, ti.max(-1.0, xi + (a22 * b1 - a12 * b2) / det))
+            eta = ti.min(1.0, ti.max(-1.0, eta + (a11 * b2 - a12 * b1) / det))
+    p, t1, t2, N = quad_point(st, s, xi, eta)
+    return xi, eta, (xs - p).norm()
+
+
+@ti.func
+def cell_of(st: ti.template(), p):
+    c = ti.cast(ti.floor((p - st.grid_origin) / st.grid_cell), ti.i32)
+    return ti.max(0, ti.min(c, st.grid_dims - 1))
+
+
+@ti.func
+def cell_id(st: ti.template(), c):
+    return (c[2] * st.grid_dims[1] + c[1]) * st.grid_dims[0] + c[0]
+
+
+@ti.func
+def segment_centroid(st: ti.template(), s):
+    c = ti.Vector.zero(ti.f64, 3)
+    for a in ti.static(range(4)):
+        c += 0.25 * st.x[st.seg_nodes[s][a]]
+    return c
+
+
+@ti.func
+def search_slave(st: ti.template(), k):
+    """Nearest segment of slave k's target set within the search radius (or -1), by the grid."""
+    xs = st.x[st.sl_node[k]]
+    c0 = cell_of(st, xs)
+    best, best_d, best_xi, best_eta = -1, st.search_radius, 0.0, 0.0
+    for dz, dy, dx in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+        c = c0 + ti.Vector([dx, dy, dz])
+        if (c >= 0).all() and (c < st.grid_dims).all():
+            cid = cell_id(st, c)
+            for j in range(st.grid_start[cid], st.grid_start[cid + 1]):
+                s = st.grid_segs[j]
+                if st.seg_set[s] == st.sl_target[k]:
+                    xi, eta, d = project(st, s, xs)
+                    if d < best_d:
+                        best, best_d, best_xi, best_eta = s, d, xi, eta
+    if best != st.sl_seg[k]:
+        st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)   # a new segment carries no stick history
+    st.sl_seg[k] = best
+    st.sl_xi[k] = ti.Vector([best_xi, best_eta])
+
+
+@ti.func
+def contact_frame(st: ti.template(), k):
+    """Projection of slave k on its segment: (gap, normal, shape values); gap > 0 when apart."""
+    s = st.sl_seg[k]
+    xs = st.x[st.sl_node[k]]
+    xi, eta, d = project(st, s, xs)
+    st.sl_xi[k] = ti.Vector([xi, eta])
+    p, t1, t2, N = quad_point(st, s, xi, eta)
+    n = t1.cross(t2).normalized()
+    g = (xs - p).dot(n)
+    st.sl_gap[k] = g
+    st.sl_n[k] = n
+    return g, n, N
+
+
+@ti.func
+def contact_gap(st: ti.template(), k):
+    st.sl_gap[k] = 1.0e30
+    if st.sl_seg[k] >= 0:
+        contact_frame(st, k)
+
+
+@ti.func
+def contact_force(st: ti.template(), k, dt, commit):
+    """Penalty + friction force of slave k on its segment, added to st.f (atomics: nodes are shared).
+
+    commit = 1 in the step loop (the stick force, friction and damping work advance); 0 for an
+    evaluation at the current state (start, energy sample) that must leave the history alone.
+    """
+    s = st.sl_seg[k]
+    fn = 0.0
+    state = 0
+    if s >= 0:
+        i = st.sl_node[k]
+        g, n, N = contact_frame(st, k)
+        if g < 0.0:
+            par = st.pair_par[st.sl_pair[k]]
+            kn = st.seg_eps[s] * st.sl_area[k]
+            vm = ti.Vector.zero(ti.f64, 3)
+            mm = 0.0
+            for a in ti.static(range(4)):
+                vm += N[a] * st.v[st.seg_nodes[s][a]]
+                mm += N[a] * st.m[st.seg_nodes[s][a]]
+            vrel = st.v[i] - vm
+            vn = vrel.dot(n)
+            fn = -kn * g
+            if par[3] > 0.0:   # viscous damping, a fraction of critical for the two masses on the spring
+                meff = st.m[i] * mm / (st.m[i] + mm)
+                fd = -par[3] * 2.0 * ti.sqrt(kn * meff) * vn
+                fd = ti.max(fd, -fn)   # damping may not pull the surfaces together
+                fn += fd
+                if commit:
+                    st.sl_wdamp[k] += -fd * vn * dt
+            vt = vrel - vn * n
+            ft_old = st.sl_ft[k]
+            ft = ft_old - ft_old.dot(n) * n
+            if ft.norm() > 0.0:   # rotate the stick force into the current tangent plane
+                ft *= ft_old.norm() / ft.norm()
+            ft_trial = ft - kn * dt * vt
+            mu = par[1] + (par[0] - par[1]) * ti.exp(-par[2] * vt.norm())
+            limit = mu * (-kn * g)
+            state = 1
+            if ft_trial.norm() > limit:
+                ft = ft_trial * (limit / ft_trial.norm())
+                state = 2
+                if commit:   # slip increment (|trial| - limit) / k against the force: dissipated
+                    st.sl_wfric[k] += (ft_trial.norm() - limit) / kn * limit
+            else:
+                ft = ft_trial
+            if commit:
+                st.sl_ft[k] = ft
+            fs = fn * n + ft
+            # st.f holds internal forces (a = (f_ext - f) / m): the push on the slave enters with a minus
+            ti.atomic_add(st.f[i], -fs)
+            for a in ti.static(range(4)):
+                ti.atomic_add(st.f[st.seg_nodes[s][a]], N[a] * fs)
+        elif commit:
+            st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)
+    else:
+        st.sl_gap[k] = 1.0e30
+    st.sl_fn[k] = fn
+    st.sl_state[k] = state
+
+
+@ti.func
+def contact_energy(st: ti.template(), k):
+    """Recoverable energy of slave k's penalty springs: normal 1/2 k g^2 + tangential 1/2 |ft|^2 / k."""
+    w = 0.0
+    s = st.sl_seg[k]
+    if s >= 0 and st.sl_gap[k] < 0.0:
+        kn = st.seg_eps[s] * st.sl_area[k]
+        w = 0.5 * kn * st.sl_gap[k] ** 2 + 0.5 * st.sl_ft[k].dot(st.sl_ft[k]) / kn
+    return w
