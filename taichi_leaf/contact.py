@@ -59,6 +59,7 @@ class Friction:
 # gamma = 20 s/m puts the half-way point (gamma v = 0.7) at 35 mm/s, a typical leaf sliding speed on the
 # road, so the static value acts at reversals and the kinetic one while the leaves slide.
 DEFAULT_GAMMA = 20.0
+RIM_FADE = 0.1   # fade length of the penalty beyond a master surface's edge, in segment sizes
 
 
 def friction_presets():
@@ -127,7 +128,9 @@ def _quad_areas(points, faces):
 def compile_contact(mesh, pairs, material, vol):
     """Arrays for the kernels from ContactPair objects; errors name the pair and the face set."""
     points = np.asarray(mesh.points, float)
-    seg_nodes, seg_set, seg_eps, sl_node, sl_target, sl_pair, sl_area = [], [], [], [], [], [], []
+    node_area = np.zeros(len(points))   # tributary area on the contact surfaces, for the pressure
+    seen = set()
+    seg_nodes, seg_set, seg_eps, sl_node, sl_target, sl_pair, sl_area, sl_pass = [], [], [], [], [], [], [], []
     params, diag = [], 0.0
     n_sets = 0
     for p, pair in enumerate(pairs):
@@ -135,10 +138,14 @@ def compile_contact(mesh, pairs, material, vol):
             fa, fb = np.asarray(mesh.face_set(pair.a)), np.asarray(mesh.face_set(pair.b))
         except KeyError as err:
             raise ValueError(f"contact pair {p} ({pair.a!r} / {pair.b!r}): {err.args[0]}") from None
+        for name, faces in ((pair.a, fa), (pair.b, fb)):
+            if name not in seen:
+                seen.add(name)
+                np.add.at(node_area, faces.ravel(), np.repeat(_quad_areas(points, faces) / 4, 4))
         fr = pair.friction
         params.append((fr.mu_s, fr.mu_k, fr.gamma, pair.damping_percent / 100.0, 2.0 if pair.symmetric else 1.0))
         passes = [(fa, fb), (fb, fa)] if pair.symmetric else [(fa, fb)]
-        for slave_faces, master_faces in passes:
+        for pass_id, (slave_faces, master_faces) in enumerate(passes):
             owner = _face_owner(mesh.hexes, master_faces)
             area = _quad_areas(points, master_faces)
             seg_nodes.append(master_faces)
@@ -154,6 +161,7 @@ def compile_contact(mesh, pairs, material, vol):
             sl_target.append(np.full(len(nodes), n_sets, np.int32))
             sl_pair.append(np.full(len(nodes), p, np.int32))
             sl_area.append(trib[nodes])
+            sl_pass.append(np.full(len(nodes), pass_id, np.int32))
             n_sets += 1
     if not pairs:
         return None
@@ -165,8 +173,8 @@ def compile_contact(mesh, pairs, material, vol):
     dims = np.maximum(1, np.ceil((hi - lo + 2 * margin) / cell)).astype(int)
     return dict(seg_nodes=seg_nodes, seg_set=np.concatenate(seg_set), seg_eps=np.concatenate(seg_eps),
                 sl_node=np.concatenate(sl_node).astype(np.int32), sl_target=np.concatenate(sl_target),
-                sl_pair=np.concatenate(sl_pair), sl_area=np.concatenate(sl_area),
-                pair_par=np.array(params, float), grid_origin=origin, grid_cell=cell, grid_dims=dims,
+                sl_pair=np.concatenate(sl_pair), sl_area=np.concatenate(sl_area), sl_pass=np.concatenate(sl_pass),
+                pair_par=np.array(params, float), node_area=node_area, grid_origin=origin, grid_cell=cell, grid_dims=dims,
                 search_radius=cell)
 
 
@@ -174,7 +182,7 @@ def empty_contact():
     """Placeholder arrays (one inactive entry) so models without contact share the kernels."""
     return dict(seg_nodes=np.zeros((1, 4), np.int32), seg_set=np.full(1, -1, np.int32), seg_eps=np.zeros(1),
                 sl_node=np.zeros(1, np.int32), sl_target=np.full(1, -2, np.int32), sl_pair=np.zeros(1, np.int32),
-                sl_area=np.zeros(1), pair_par=np.zeros((1, 5)), grid_origin=np.zeros(3), grid_cell=1.0,
+                sl_area=np.zeros(1), sl_pass=np.zeros(1, np.int32), pair_par=np.zeros((1, 5)), node_area=None, grid_origin=np.zeros(3), grid_cell=1.0,
                 grid_dims=np.ones(3, int), search_radius=0.0)
 
 
@@ -201,7 +209,7 @@ def quad_point(st: ti.template(), s, xi, eta):
 def project(st: ti.template(), s, xs):
     """Closest point of bilinear segment s to xs: Gauss-Newton in (xi, eta), clamped to the segment."""
     xi, eta = 0.0, 0.0
-    for _ in ti.static(range(4)):
+    for _ in range(4):
         p, t1, t2, N = quad_point(st, s, xi, eta)
         r = xs - p
         a11, a12, a22 = t1.dot(t1), t1.dot(t2), t2.dot(t2)
@@ -239,8 +247,8 @@ def search_slave(st: ti.template(), k):
     xs = st.x[st.sl_node[k]]
     c0 = cell_of(st, xs)
     best, best_d, best_xi, best_eta = -1, st.search_radius, 0.0, 0.0
-    for dz, dy, dx in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
-        c = c0 + ti.Vector([dx, dy, dz])
+    for nb in range(27):   # a run-time loop: unrolling it would make the kernel very slow to compile
+        c = c0 + ti.Vector([nb % 3 - 1, (nb // 3) % 3 - 1, nb // 9 - 1])
         if (c >= 0).all() and (c < st.grid_dims).all():
             cid = cell_id(st, c)
             for j in range(st.grid_start[cid], st.grid_start[cid + 1]):
@@ -257,7 +265,14 @@ def search_slave(st: ti.template(), k):
 
 @ti.func
 def contact_frame(st: ti.template(), k):
-    """Projection of slave k on its segment: (gap, normal, shape values); gap > 0 when apart."""
+    """Projection of slave k on its segment: (gap, normal, shape values); gap > 0 when apart.
+
+    Beyond the master surface's edge the closest point sits on the rim, off by ``o`` sideways; there the
+    penalty fades as w = 1 - o / delta (delta = RIM_FADE x the segment size) and the potential
+    1/2 w k g^2 adds the sideways force 1/2 k g^2 / delta. Without the fade a node crossing the rim while
+    pressed would drop (or gain) its contact energy at once. Returns (gap, normal, shape values, w,
+    sideways unit vector); beyond the fade the gap is +inf.
+    """
     s = st.sl_seg[k]
     xs = st.x[st.sl_node[k]]
     xi, eta, d = project(st, s, xs)
@@ -265,9 +280,20 @@ def contact_frame(st: ti.template(), k):
     p, t1, t2, N = quad_point(st, s, xi, eta)
     n = t1.cross(t2).normalized()
     g = (xs - p).dot(n)
+    side = (xs - p) - g * n
+    o = side.norm()
+    delta = RIM_FADE * (t1.norm() + t2.norm())
+    w = 1.0 - o / delta
+    e_o = ti.Vector.zero(ti.f64, 3)
+    if o > 0.0:
+        e_o = side / o
+    if w <= 0.0:
+        g = 1.0e30
+        w = 0.0
     st.sl_gap[k] = g
     st.sl_n[k] = n
-    return g, n, N
+    st.sl_w[k] = w
+    return g, n, N, w, e_o, delta
 
 
 @ti.func
@@ -289,10 +315,10 @@ def contact_force(st: ti.template(), k, dt, commit):
     state = 0
     if s >= 0:
         i = st.sl_node[k]
-        g, n, N = contact_frame(st, k)
+        g, n, N, w, e_o, delta = contact_frame(st, k)
         if g < 0.0:
             par = st.pair_par[st.sl_pair[k]]
-            kn = st.seg_eps[s] * st.sl_area[k]
+            kn = w * st.seg_eps[s] * st.sl_area[k]
             vm = ti.Vector.zero(ti.f64, 3)
             mm = 0.0
             for a in ti.static(range(4)):
@@ -326,7 +352,8 @@ def contact_force(st: ti.template(), k, dt, commit):
                 ft = ft_trial
             if commit:
                 st.sl_ft[k] = ft
-            fs = fn * n + ft
+            k0 = st.seg_eps[s] * st.sl_area[k]
+            fs = fn * n + ft + (0.5 * k0 * g * g / delta) * e_o
             # st.f holds internal forces (a = (f_ext - f) / m): the push on the slave enters with a minus
             ti.atomic_add(st.f[i], -fs)
             for a in ti.static(range(4)):
@@ -345,6 +372,6 @@ def contact_energy(st: ti.template(), k):
     w = 0.0
     s = st.sl_seg[k]
     if s >= 0 and st.sl_gap[k] < 0.0:
-        kn = st.seg_eps[s] * st.sl_area[k]
+        kn = st.sl_w[k] * st.seg_eps[s] * st.sl_area[k]
         w = 0.5 * kn * st.sl_gap[k] ** 2 + 0.5 * st.sl_ft[k].dot(st.sl_ft[k]) / kn
     return w

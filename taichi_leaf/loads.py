@@ -133,11 +133,12 @@ def compile_loads(mesh, loads):
     curves, gravity, gravity_curve = [], np.zeros(3), -1
     owner = {}
 
-    def curve_id(curve):
+    def curve_id(curve):   # equal curves share one table, so loads on one node can share a curve
         if curve is None:
             return -1
-        curves.append(curve)
-        return len(curves) - 1
+        if curve not in curves:
+            curves.append(curve)
+        return curves.index(curve)
 
     for k, item in enumerate(loads):
         where = f"loads[{k}] ({type(item).__name__})"

@@ -116,3 +116,22 @@ def nodes_where(mesh, predicate):
     """Node ids whose reference coordinates satisfy ``predicate(x, y, z)`` (vectorised)."""
     p = mesh.points
     return np.where(predicate(p[:, 0], p[:, 1], p[:, 2]))[0]
+
+
+def merge(**parts):
+    """One Mesh from named parts (separate bodies); their sets become 'part.set', plus 'part' (all nodes)."""
+    points, hexes, node_sets, face_sets, offset = [], [], {}, {}, 0
+    cell_data = {}
+    for name, m in parts.items():
+        points.append(m.points)
+        hexes.append(m.hexes + offset)
+        node_sets[name] = np.arange(offset, offset + m.n_nodes)
+        for k, v in m.node_sets.items():
+            node_sets[f"{name}.{k}"] = np.asarray(v) + offset
+        for k, v in m.face_sets.items():
+            face_sets[f"{name}.{k}"] = np.asarray(v) + offset
+        for k, v in m.cell_data.items():
+            cell_data.setdefault(k, []).append(np.asarray(v))
+        offset += m.n_nodes
+    cell_data = {k: np.concatenate(v) for k, v in cell_data.items() if len(v) == len(parts)}
+    return Mesh(np.vstack(points), np.vstack(hexes), node_sets, face_sets, cell_data)

@@ -112,7 +112,7 @@ class StatePack:
         sl_node=(ti.i32, 1), sl_target=(ti.i32, 1), sl_pair=(ti.i32, 1), sl_area=(ti.f64, 1),
         pair_par=(ti.types.vector(5, ti.f64), 1), sl_seg=(ti.i32, 1), sl_xi=(ti.types.vector(2, ti.f64), 1),
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1), sl_wfric=(ti.f64, 1),
-        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1))
+        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1))
     scalars = dict(gravity=vec3, gravity_curve=ti.i32, grid_origin=vec3, grid_cell=ti.f64, grid_dims=ivec3,
                    search_radius=ti.f64)
     type = ti.types.argpack(**scalars, **{k: ti.types.ndarray(dtype=d, ndim=n) for k, (d, n) in members.items()})
@@ -184,7 +184,7 @@ class State:
         data.update({k: cdata[k] for k in ("seg_nodes", "seg_set", "seg_eps", "sl_node", "sl_target", "sl_pair",
                                            "sl_area", "pair_par")})
         data.update(sl_seg=np.full(ns, -1), sl_xi=np.zeros((ns, 2)), sl_ft=np.zeros((ns, 3)), sl_fn=np.zeros(ns),
-                    sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_state=np.zeros(ns), sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
+                    sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_w=np.zeros(ns), sl_state=np.zeros(ns), sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
                     grid_start=np.zeros(ncell + 1), grid_segs=np.zeros(nseg), grid_cursor=np.zeros(ncell))
         self.arrays = {}
         for name, (dtype, ndim) in StatePack.members.items():
@@ -263,6 +263,38 @@ class State:
         self.mesh.points = x.copy()
         warnings.warn(msg + "; moved onto the surface", stacklevel=3)
 
+    def contact_results(self):
+        """Contact state per slave entry (node, pair, passes, gap, fn, ft, normal, state 0 open / 1 stick /
+        2 slip, friction_J), the nodal contact ``pressure`` (n,), and per pair the total contact force on
+        body ``a`` (N, 3-vector) and its friction energy (J)."""
+        if not self.contact:
+            return None
+        cd = self.contact_data
+        r = dict(node=cd["sl_node"], pair=cd["sl_pair"], passes=cd["sl_pass"], gap=self.sl_gap.to_numpy(),
+                 fn=self.sl_fn.to_numpy(), ft=self.sl_ft.to_numpy(), normal=self.sl_n.to_numpy(),
+                 state=self.sl_state.to_numpy(), friction_J=self.sl_wfric.to_numpy())
+        # pressure = every normal contact force the node feels, as slave and as master (shape-weighted
+        # share of the slaves on its faces), over its tributary area: p for a uniformly pressed surface
+        seg = self.sl_seg.to_numpy()
+        xi, eta = self.sl_xi.to_numpy().T
+        on = (seg >= 0) & (r["fn"] > 0)
+        force = np.zeros(self.n_nodes)
+        np.add.at(force, r["node"][on], r["fn"][on])
+        shape = 0.25 * np.column_stack([(1 - xi) * (1 - eta), (1 + xi) * (1 - eta), (1 + xi) * (1 + eta),
+                                        (1 - xi) * (1 + eta)])
+        np.add.at(force, cd["seg_nodes"][seg[on]].ravel(), (shape[on] * r["fn"][on, None]).ravel())
+        area = cd["node_area"]
+        r["pressure"] = np.divide(force, area, out=np.zeros_like(force), where=area > 0)
+        total = r["fn"][:, None] * r["normal"] + r["ft"] * (r["state"] > 0)[:, None]
+        sign = np.where(r["passes"] == 0, 1.0, -1.0)[:, None]    # pass 1 acts on b's nodes: minus on a
+        r["force_on_a"] = [np.sum((sign * total)[r["pair"] == p], axis=0) for p in range(len(self.contact))]
+        r["friction_J_pair"] = [float(r["friction_J"][r["pair"] == p].sum()) for p in range(len(self.contact))]
+        return r
+
+    def contact_pressure(self):
+        """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
+        return self.contact_results()["pressure"] if self.contact else np.zeros(self.n_nodes)
+
     def internal_forces(self):
         """Assembled internal nodal forces (n, 3) at the current positions."""
         _internal_forces(self.pack, self.scatter)
@@ -327,7 +359,7 @@ def result_fields(st):
     _, _, sigma = st.element_results()
     s6 = sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]]
     vm = von_mises(s6)
-    point = dict(displacement=st.displacements(), velocity=st.velocities(),
+    point = dict(displacement=st.displacements(), velocity=st.velocities(), contact_pressure=st.contact_pressure(),
                  von_mises_nodal=nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy()))
     cell = dict(von_mises=vm, stress=s6)
     if "leaf_id" in st.mesh.cell_data:

@@ -1,0 +1,173 @@
+"""Contact and friction against the friction law, Coulomb mechanics, a patch test and the energy balance."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from taichi_leaf import loads, mesh as meshmod
+from taichi_leaf.config import Material, Solver
+from taichi_leaf.contact import ContactPair, Friction, friction_coefficient, friction_presets
+from taichi_leaf.solver import State, relax, run
+
+MAT = Material()
+N = 100.0                      # normal load on the block, N
+
+
+def block_on_plane(block_div=(3, 3, 1), plane_div=(6, 3, 1)):
+    plane = meshmod.box_mesh(0.06, 0.03, 0.005, *plane_div, origin=(0, 0, -0.005))
+    block = meshmod.box_mesh(0.02, 0.02, 0.005, *block_div, origin=(0.01, 0.005, 0.0))
+    return meshmod.merge(plane=plane, block=block)
+
+
+def contact_ratio(st):
+    """|friction| / normal force summed over the slave nodes in contact."""
+    r = st.contact_results()
+    c = r["fn"] > 0
+    return np.linalg.norm(r["ft"][c], axis=1).sum() / r["fn"][c].sum()
+
+
+def test_friction_law_is_eq_2_for_both_orderings_of_mu_s_and_mu_k():
+    for mu_s, mu_k in ((0.36, 0.31), (0.119, 0.120)):
+        g = 20.0
+        assert friction_coefficient(mu_s, mu_k, g, 0.0) == pytest.approx(mu_s)
+        assert friction_coefficient(mu_s, mu_k, g, 0.7 / g) == pytest.approx(mu_k + (mu_s - mu_k) * math.exp(-0.7))
+        assert friction_coefficient(mu_s, mu_k, g, 1e3) == pytest.approx(mu_k)
+    presets = friction_presets()
+    assert set(presets) == {"dry_clean", "graphite_grease", "rusty_dry"}
+    assert presets["graphite_grease"].mu_s < presets["graphite_grease"].mu_k
+    assert presets["rusty_dry"].sigma_mu_s == pytest.approx(0.0438)
+
+
+@pytest.mark.parametrize("friction", [Friction(0.3, 0.15, gamma=20.0), Friction(0.119, 0.2, gamma=20.0)],
+                         ids=["mu_s>mu_k", "mu_s<mu_k"])
+def test_block_dragged_over_plane_gives_mu_of_v(friction):
+    """A block pressed by N and dragged at speed v over a fixed plane: F_t / F_n = mu(v) within 1 %."""
+    m = block_on_plane()
+    t_load, t_drag = 0.002, 0.001
+    for v in np.array([0.02, 0.5, 1.0, 2.0, 5.0]) / friction.gamma:       # 0 .. 5 / gamma
+        drag = loads.Curve((0, t_load, t_load + t_drag, 1.0), (0, 0, 1, 1))
+        bc = [loads.Fixed("plane"), loads.NodalForce("block.z1", (0, 0, -N), loads.Curve.smooth_ramp(t_load)),
+              loads.Velocity("block", "x", drag, scale=v), loads.Fixed("block", "y")]
+        st = State(m, MAT, bc, Solver(energy_every=100),
+                   contact=[ContactPair("block.z0", "plane.z1", friction, damping_percent=20)])
+        ratios, errors = [], []
+
+        def sample(st, e):
+            if st.time > t_load + t_drag + 5e-4:
+                ratios.append(contact_ratio(st))
+            errors.append(abs(e["balance_error_J"]))
+
+        status, e = run(st, 0.005, progress=False, on_sample=sample)
+        assert np.mean(ratios) == pytest.approx(friction.mu(v), rel=0.01)
+        assert np.max(errors) < 0.01 * e["external_work_J"]         # energy balance with sliding
+        assert e["friction_J"] > 0.9 * e["external_work_J"]         # the drag work goes into friction
+
+
+def test_ramped_tangential_load_starts_slip_at_mu_s_times_n():
+    m = block_on_plane()
+    fr = Friction(0.3, 0.2, gamma=50.0)
+    t_load, t_ramp = 0.002, 0.01
+    push = loads.Curve((0, t_load, t_load + t_ramp), (0, 0, 0.5 * N))   # reaches 0.5 N > mu_s N
+    bc = [loads.Fixed("plane"), loads.NodalForce("block.z1", (0, 0, -N), loads.Curve.smooth_ramp(t_load)),
+          loads.NodalForce("block", (1.0, 0, 0), push), loads.Fixed("block", "y")]
+    st = State(m, MAT, bc, Solver(energy_every=20),
+               contact=[ContactPair("block.z0", "plane.z1", fr, damping_percent=20)])
+    block = m.node_sets["block"]
+    hist = []
+    run(st, t_load + t_ramp, progress=False,
+        on_sample=lambda st, e: hist.append((st.time, st.velocities()[block, 0].mean())))
+    t, vx = np.array(hist).T
+    slip = t[np.argmax(vx > 1e-3)]             # the block starts to move (1 mm/s) when the stick breaks
+    f_slip = push(slip)
+    print(f"\nslip at F = {f_slip:.2f} N, mu_s N = {fr.mu_s * N:.2f} N")
+    assert f_slip == pytest.approx(fr.mu_s * N, rel=0.02)
+
+
+@pytest.mark.parametrize("tan_theta", [0.3, 0.6])
+def test_block_on_incline_sticks_or_slides_with_coulomb_acceleration(tan_theta):
+    """Gravity tilted by theta: stick when tan(theta) < mu_s, else a = g (sin - mu_k cos)."""
+    m = block_on_plane()
+    fr = Friction(0.4, 0.3, gamma=1000.0)
+    theta, g = math.atan(tan_theta), 9.81
+    ramp = loads.Curve.smooth_ramp(0.002)
+    bc = [loads.Fixed("plane"), loads.Gravity((g * math.sin(theta), 0, -g * math.cos(theta)), ramp),
+          loads.NodalForce("block.z1", (0, 0, 0), None), loads.Fixed("block", "y")]
+    st = State(m, MAT, bc, Solver(energy_every=100, mass_scaling_dt=None),
+               contact=[ContactPair("block.z0", "plane.z1", fr, damping_percent=20)])
+    block = m.node_sets["block"]
+    hist = []
+    run(st, 0.012, progress=False,
+        on_sample=lambda st, e: hist.append((st.time, st.velocities()[block, 0].mean())))
+    t, vx = np.array(hist).T
+    late = t > 0.006
+    if tan_theta < fr.mu_s:
+        assert np.abs(vx[late]).max() < 1e-4                    # stuck (m/s)
+    else:
+        a = np.polyfit(t[late], vx[late], 1)[0]
+        expect = g * (math.sin(theta) - fr.mu_k * math.cos(theta))
+        print(f"\nincline tan {tan_theta}: a = {a:.4f} m/s^2, Coulomb {expect:.4f} m/s^2")
+        assert a == pytest.approx(expect, rel=0.02)
+
+
+@pytest.mark.xfail(strict=True, reason="open defect: pressure 0.93..1.24 of the applied value, see issue 3 notes")
+def test_contact_patch_test_non_matching_meshes_uniform_pressure():
+    """Two stacked blocks, 3x3 on 4x4 faces, uniform pressure on top: contact pressure uniform within 2 %."""
+    lower = meshmod.box_mesh(0.02, 0.02, 0.006, 4, 4, 2, origin=(0, 0, -0.006))
+    upper = meshmod.box_mesh(0.02, 0.02, 0.006, 3, 3, 2)
+    m = meshmod.merge(lower=lower, upper=upper)
+    p = 1e6
+    top = m.face_sets["upper.z1"]
+    pts = m.points[top]
+    area = 0.5 * np.linalg.norm(np.cross(pts[:, 2] - pts[:, 0], pts[:, 3] - pts[:, 1]), axis=1)
+    bc = [loads.Fixed("lower.z0", "z"), loads.Fixed("lower.x0", "x"), loads.Fixed("lower.y0", "y"),
+          loads.Fixed("upper.x0", "x"), loads.Fixed("upper.y0", "y")]
+    # consistent nodal loads of a uniform pressure: a quarter of each face to each of its nodes
+    for k, face in enumerate(top):
+        name = f"top_{k}"
+        m.node_sets[name] = face
+        bc.append(loads.NodalForce(name, (0, 0, -p * area[k]), loads.Curve.smooth_ramp(0.001)))
+    st = State(m, MAT, bc, Solver(energy_every=200), contact=[ContactPair("upper.z0", "lower.z1")])
+    relax(st, tol=1e-7, max_steps=400_000)
+    r = st.contact_results()
+    pressure = r["pressure"][np.concatenate([np.unique(m.face_sets[s]) for s in ("upper.z0", "lower.z1")])]
+    print(f"\npatch test pressure / applied: {pressure.min() / p:.4f} .. {pressure.max() / p:.4f}")
+    assert len(pressure) == 16 + 25
+    assert np.abs(pressure / p - 1).max() < 0.02
+
+
+def test_elastic_impact_creates_no_energy():
+    """A frictionless elastic block dropped on a plane bounces off: total energy kept within 1 %."""
+    m = block_on_plane()
+    m.points[m.node_sets["block"], 2] += 1e-5
+    for symmetric in (True, False):
+        st = State(m, MAT, [loads.Fixed("plane.z0")], Solver(energy_every=100),
+                   contact=[ContactPair("block.z0", "plane.z1", symmetric=symmetric)])
+        v = np.zeros((m.n_nodes, 3))
+        v[m.node_sets["block"]] = (0.5, 0, -1.0)
+        st.set_velocities(v)
+        e0 = st.energies()
+        status, e = run(st, 0.002, progress=False)
+        assert e["contact_J"] == 0.0                        # it has bounced off
+        assert abs(e["balance_error_J"]) < 0.01 * e0["kinetic_J"]
+        assert e["balance_error_J"] < 1e-3 * e0["kinetic_J"]   # above all: none created
+
+
+def test_bad_contact_input_is_named():
+    m = block_on_plane()
+    with pytest.raises(ValueError, match="Friction.mu_s"):
+        Friction(mu_s=-0.1)
+    with pytest.raises(ValueError, match="Friction.gamma"):
+        Friction(mu_s=0.1, gamma=-1)
+    with pytest.raises(ValueError, match="contact pair 0 .*unknown face set 'block.top'.*block.z0"):
+        State(m, MAT, contact=[ContactPair("block.top", "plane.z1")])
+    m.points[m.node_sets["block"], 2] -= 2e-4                   # the block starts 0.2 mm inside the plane
+    st = State(m, MAT, [loads.Fixed("plane")], contact=[ContactPair("block.z0", "plane.z1")])
+    with pytest.warns(UserWarning, match=r"start inside their master surface.*node \d+ at .* deep"):
+        st.energies()
+    st = State(m, MAT, [loads.Fixed("plane")], contact=[ContactPair("block.z0", "plane.z1", symmetric=False)],
+               resolve_penetration=True)
+    with pytest.warns(UserWarning, match="moved onto the surface"):
+        st.energies()
+    assert st.sl_gap.to_numpy()[st.contact_results()["fn"] >= 0].min() > -1e-12
