@@ -268,10 +268,11 @@ def contact_frame(st: ti.template(), k):
     """Projection of slave k on its segment: (gap, normal, shape values); gap > 0 when apart.
 
     Beyond the master surface's edge the closest point sits on the rim, off by ``o`` sideways; there the
-    penalty fades as w = 1 - o / delta (delta = RIM_FADE x the segment size) and the potential
-    1/2 w k g^2 adds the sideways force 1/2 k g^2 / delta. Without the fade a node crossing the rim while
-    pressed would drop (or gain) its contact energy at once. Returns (gap, normal, shape values, w,
-    sideways unit vector); beyond the fade the gap is +inf.
+    penalty fades smoothly, w = (1 - (o / delta)^2)^2 (delta = RIM_FADE x the segment size), and the
+    potential 1/2 w k g^2 adds the sideways force -1/2 k g^2 dw/do. Without the fade a node crossing the
+    rim while pressed would drop (or gain) its contact energy at once; with a kink in w nodes sitting on
+    the rim chatter. Returns (gap, normal, shape values, w, -dw/do times the sideways unit vector); beyond
+    the fade the gap is +inf.
     """
     s = st.sl_seg[k]
     xs = st.x[st.sl_node[k]]
@@ -283,17 +284,17 @@ def contact_frame(st: ti.template(), k):
     side = (xs - p) - g * n
     o = side.norm()
     delta = RIM_FADE * (t1.norm() + t2.norm())
-    w = 1.0 - o / delta
-    e_o = ti.Vector.zero(ti.f64, 3)
+    r = ti.min(o / delta, 1.0)
+    w = (1.0 - r * r) ** 2
+    dw = ti.Vector.zero(ti.f64, 3)   # -dw/do along the sideways direction
     if o > 0.0:
-        e_o = side / o
-    if w <= 0.0:
+        dw = (4.0 * r * (1.0 - r * r) / delta) * side / o
+    if r >= 1.0:
         g = 1.0e30
-        w = 0.0
     st.sl_gap[k] = g
     st.sl_n[k] = n
     st.sl_w[k] = w
-    return g, n, N, w, e_o, delta
+    return g, n, N, w, dw
 
 
 @ti.func
@@ -315,7 +316,7 @@ def contact_force(st: ti.template(), k, dt, commit):
     state = 0
     if s >= 0:
         i = st.sl_node[k]
-        g, n, N, w, e_o, delta = contact_frame(st, k)
+        g, n, N, w, dw = contact_frame(st, k)
         if g < 0.0:
             par = st.pair_par[st.sl_pair[k]]
             kn = w * st.seg_eps[s] * st.sl_area[k]
@@ -353,7 +354,7 @@ def contact_force(st: ti.template(), k, dt, commit):
             if commit:
                 st.sl_ft[k] = ft
             k0 = st.seg_eps[s] * st.sl_area[k]
-            fs = fn * n + ft + (0.5 * k0 * g * g / delta) * e_o
+            fs = fn * n + ft + (0.5 * k0 * g * g) * dw
             # st.f holds internal forces (a = (f_ext - f) / m): the push on the slave enters with a minus
             ti.atomic_add(st.f[i], -fs)
             for a in ti.static(range(4)):

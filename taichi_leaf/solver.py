@@ -23,7 +23,7 @@ from .config import Material, Solver
 from .contact import cell_id, cell_of, contact_energy, contact_force, contact_gap, search_slave, segment_centroid
 from .mesh import check_mesh
 
-N_SUMS = 11                  # energy reductions, see _sample
+N_SUMS = 13                  # energy and residual reductions, see _sample
 FUSED_MAX_ELEMENTS = 20000
 DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
 
@@ -450,15 +450,19 @@ def _check_stable(st, e, peak):
                                st.step, st.time)
 
 
-def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None, on_sample=None):
+def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None, on_sample=None, force_tol=1e-5):
     """Dynamic relaxation to static equilibrium (Underwood's adaptive mass-proportional damping).
 
     Damping alpha = 2 omega, omega^2 the Rayleigh quotient u.f_int / u.M.u of the current displacement
     (critical damping of the mode it resembles, the lowest one for a static deflection). Stops when the
-    kinetic energy is below ``tol`` times the strain energy. Returns the last energy sample; raises
-    RuntimeError if it has not converged within ``max_steps``.
+    kinetic energy is below ``tol`` times the strain energy AND the out-of-balance force on the free
+    components is below ``force_tol`` times the internal force (RMS; an overdamped creep has little
+    kinetic energy long before it is in balance), after the last load curve has ended. Returns the last
+    energy sample with ``residual_kinetic_ratio`` and ``residual_force_ratio``; raises RuntimeError if it
+    has not converged within ``max_steps``.
     """
     chunk = chunk or st.solver.energy_every
+    t_loads = max([c.times[-1] for c in loads_mod.compile_loads(st.mesh, st.loads)["curves"]] + [0.0])
     alpha, done = 0.0, 0
     while done < max_steps:
         st.advance(chunk, damping_alpha=alpha)
@@ -469,12 +473,15 @@ def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None, on_sample=None):
         s = st.sums.to_numpy()
         if s[7] > 0 and s[6] > 0:
             alpha = 2.0 * math.sqrt(s[6] / s[7])
-        strain = e["internal_J"] + e["hourglass_J"]
-        if strain > 0 and e["kinetic_J"] < tol * strain and done > 2 * chunk:
-            e["residual_kinetic_ratio"] = e["kinetic_J"] / strain
+        strain = e["internal_J"] + e["hourglass_J"] + e["contact_J"]
+        ke_ratio = e["kinetic_J"] / strain if strain > 0 else math.inf
+        f_ratio = math.sqrt(s[11] / s[12]) if s[12] > 0 else math.inf
+        if st.time > t_loads and ke_ratio < tol and f_ratio < force_tol and done > 2 * chunk:
+            e["residual_kinetic_ratio"], e["residual_force_ratio"] = ke_ratio, f_ratio
             return e
     raise RuntimeError(f"relax: no equilibrium after {done} steps (t = {st.time:.4g} s): kinetic / strain "
-                       f"energy = {e['kinetic_J'] / max(strain, 1e-300):.3g} > tol = {tol:g}")
+                       f"energy = {ke_ratio:.3g} (tol {tol:g}), out-of-balance / internal force = {f_ratio:.3g} "
+                       f"(tol {force_tol:g})")
 
 
 # -------------------------------------------------------------------- kernels
@@ -642,7 +649,7 @@ def _eval_elements(st: Pack, scatter: ti.template()):
 @ti.kernel
 def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
     """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u, W_contact (stored),
-    W_friction, W_contact_damping] at time t."""
+    W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2] at time t."""
     for k in range(st.sums.shape[0]):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
@@ -660,10 +667,13 @@ def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f
         mi = st.m[i]
         vi = st.v[i]
         # full-step velocity v_n = v_{n-1/2} + dt/2 a_n on free components
-        a = (external_force(st, i, t) - fint) / mi - alpha * vi
+        fext = external_force(st, i, t)
+        a = (fext - fint) / mi - alpha * vi
         for c in ti.static(range(3)):
             if st.bc_kind[i][c] == 0:
                 vi[c] += 0.5 * dt * a[c]
+                st.sums[11] += (fext[c] - fint[c]) ** 2
+        st.sums[12] += fint.dot(fint)
         st.sums[0] += 0.5 * mi * vi.dot(vi)
         st.sums[3] += st.w_node[i][0]
         st.sums[4] += st.w_node[i][1]
