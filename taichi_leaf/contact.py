@@ -257,8 +257,8 @@ def search_slave(st: ti.template(), k):
                     xi, eta, d = project(st, s, xs)
                     if d < best_d:
                         best, best_d, best_xi, best_eta = s, d, xi, eta
-    if best != st.sl_seg[k]:
-        st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)   # a new segment carries no stick history
+    # the stick force is kept when the node passes to a neighbouring segment (it is reset only when the
+    # contact opens): nodes on shared edges switch segments between searches
     st.sl_seg[k] = best
     st.sl_xi[k] = ti.Vector([best_xi, best_eta])
 

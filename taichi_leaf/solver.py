@@ -295,9 +295,19 @@ class State:
         """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
         return self.contact_results()["pressure"] if self.contact else np.zeros(self.n_nodes)
 
+    def reaction(self, nodes):
+        """Force (N, 3-vector) the supports or prescribed motions exert on node set ``nodes``: internal and
+        contact forces minus external loads on those nodes (quasi-static: inertia neglected)."""
+        ids = self.mesh.node_set(nodes)
+        f = self.internal_forces()
+        _node_external(self.pack, self.scatter, self.time)
+        f_ext = self.f.to_numpy()
+        self.f.fill(0.0)   # scatter mode expects a zero buffer before the next element loop
+        return (f - f_ext)[ids].sum(axis=0)
+
     def internal_forces(self):
-        """Assembled internal nodal forces (n, 3) at the current positions."""
-        _internal_forces(self.pack, self.scatter)
+        """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
+        _internal_forces(self.pack, self.scatter, self.dt)
         f = self.f.to_numpy()
         self.f.fill(0.0)   # scatter mode expects a zero buffer before the next element loop
         return f
@@ -623,11 +633,19 @@ def _update_parallel(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, al
 
 
 @ti.kernel
-def _internal_forces(st: Pack, scatter: ti.template()):
+def _internal_forces(st: Pack, scatter: ti.template(), dt: ti.f64):
     for e in range(st.conn.shape[0]):
         hex8.element_force(st, e, scatter)
+    for k in range(st.sl_node.shape[0]):
+        contact_force(st, k, dt, 0)
     for i in range(st.x.shape[0]):
         st.f[i] = node_force(st, scatter, i)
+
+
+@ti.kernel
+def _node_external(st: Pack, scatter: ti.template(), t: ti.f64):
+    for i in range(st.x.shape[0]):
+        st.f[i] = external_force(st, i, t)
 
 
 @ti.kernel

@@ -176,3 +176,83 @@ def test_bad_contact_input_is_named():
     with pytest.warns(UserWarning, match="moved onto the surface"):
         st.energies()
     assert st.sl_gap.to_numpy()[st.contact_results()["fn"] >= 0].min() > -1e-12
+
+
+def two_leaves(length, nx, stacked=True):
+    """Identical straight leaves (t = 10 mm, b = 20 mm) stacked, bottom one on a pin and a roller at its
+    ends, the top one loaded at the centre of its top face."""
+    t, b = 0.01, 0.02
+    parts = dict(top=meshmod.box_mesh(length, b, t, nx, 1, 2))
+    if stacked:
+        parts["bot"] = meshmod.box_mesh(length, b, t, nx, 1, 2, origin=(0, 0, -t))
+    m = meshmod.merge(**parts)
+    p = m.points
+    low = m.node_sets["bot" if stacked else "top"]
+    bottom = low[np.isclose(p[low, 2], p[low, 2].min())]
+    up = m.node_sets["top"]
+    top = up[np.isclose(p[up, 2], p[up, 2].max())]
+    m.node_sets.update(pin=bottom[np.isclose(p[bottom, 0], 0)], roller=bottom[np.isclose(p[bottom, 0], length)],
+                       load=top[np.isclose(p[top, 0], length / 2)])
+    bc = [loads.Fixed("pin", "xz"), loads.Fixed("roller", "z"), loads.Fixed("top", "y")]
+    if stacked:
+        bc.append(loads.Fixed("bot", "y"))
+    return m, bc
+
+
+def three_point_stiffness(mu=None, P=100.0):
+    m, bc = two_leaves(0.4, 40, stacked=mu is not None)    # L/t = 40
+    bc.append(loads.NodalForce("load", (0, 0, -P), loads.Curve.smooth_ramp(0.05)))
+    contact = [] if mu is None else [ContactPair("bot.z1", "top.z0", Friction(mu_s=mu), symmetric=False)]
+    st = State(m, MAT, bc, Solver(energy_every=500), contact=contact)
+    relax(st, tol=1e-9)
+    return P / -st.displacements()[m.node_sets["load"], 2].mean()
+
+
+@pytest.fixture(scope="module")
+def single_leaf_stiffness():
+    return three_point_stiffness()
+
+
+def test_two_frictionless_leaves_are_twice_as_stiff(single_leaf_stiffness):
+    ratio = three_point_stiffness(0.0) / single_leaf_stiffness
+    print(f"\nfrictionless stack / single leaf: {ratio:.4f} (theory 2)")
+    assert ratio == pytest.approx(2.0, rel=0.03)
+
+
+def test_leaves_locked_at_their_ends_follow_two_layer_beam_theory(single_leaf_stiffness):
+    """No slip where the leaves press (ends, centre), free sliding elsewhere: 4.57 x one leaf.
+
+    The ends need a friction force ~15 x their normal force on average; node by node the demand is
+    higher next to the end, and mu = 20 lets those nodes slip early in the loading (2.9 x here), so the
+    lock is made with mu = 1000. Elastic stick compliance of the penalty keeps it a few % below theory.
+    """
+    ratio = three_point_stiffness(1000.0) / single_leaf_stiffness
+    print(f"\nlocked ends stack / single leaf: {ratio:.4f} (theory 4.57, bonded 8)")
+    assert ratio == pytest.approx(4.57, rel=0.05)
+
+
+def test_hysteresis_loop_area_grows_with_mu_and_equals_friction_energy():
+    """Displacement cycles of the centre: loop area ~0 without friction, grows with mu, = friction energy."""
+    m, bc = two_leaves(0.2, 20)
+    T, t_ramp, amp, offset = 0.02, 0.01, 0.2e-3, 0.4e-3   # cycle period 12 x the first bending period
+    t = np.linspace(0, t_ramp + 2 * T, 2001)
+    d = np.where(t < t_ramp, offset * 0.5 * (1 - np.cos(np.pi * t / t_ramp)),
+                 offset + amp * np.sin(2 * np.pi * (t - t_ramp) / T))
+    bc.append(loads.Displacement("load", "z", loads.Curve(tuple(t), tuple(-d))))
+    areas = {}
+    for mu in (0.0, 0.1, 0.3):
+        st = State(m, MAT, bc, Solver(energy_every=50), contact=[ContactPair("bot.z1", "top.z0", Friction(mu))])
+        h = []
+        run(st, t_ramp + 2 * T, progress=False, on_sample=lambda st, e: h.append(
+            (st.time, -st.displacements()[m.node_sets["load"], 2].mean(), -st.reaction("load")[2],
+             e["friction_J"], e["internal_J"] + e["hourglass_J"])))
+        h = np.array(h)
+        last = h[:, 0] >= t_ramp + T - 1e-12                # the second, steady cycle
+        areas[mu] = np.trapezoid(h[last, 2], h[last, 1])
+        friction = h[-1, 3] - h[last, 3][0]
+        print(f"\nmu {mu}: loop area {areas[mu]:.4e} J, friction energy of the cycle {friction:.4e} J")
+        if mu > 0:
+            assert areas[mu] == pytest.approx(friction, rel=0.02)
+        else:
+            assert abs(areas[mu]) < 0.005 * h[:, 4].max()     # ~0: a small fraction of the strain energy
+    assert abs(areas[0.0]) < 0.1 * areas[0.1] < areas[0.1] < areas[0.3]
