@@ -5,6 +5,7 @@ block (5 mm steel hexes, one end fixed, a tip load) in the same process; figures
 after a warm-up that keeps kernel compilation out of them.
 """
 
+import math
 import statistics
 import time
 
@@ -99,6 +100,60 @@ def vtu_overhead(n_elements=1000, samples=60, repeats=5):
     base, with_io = statistics.median(times[False]), statistics.median(times[True])
     return dict(elements=m.n_elements, steps_between_vtu=DEFAULT_VTU_EVERY * Solver().energy_every,
                 run_s=base, run_with_vtu_s=with_io, vtu_overhead_percent=100 * (with_io / base - 1))
+
+
+def _step_time(st, steps, repeats=3):
+    st.advance(2)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        st.advance(steps)
+        times.append((time.perf_counter() - t0) / steps)
+    return statistics.median(times)
+
+
+def contact_scaling(face_counts=(1000, 10000, 100000), steps=20):
+    """Contact time per step (search every Solver.contact_search_every steps + forces) for two stacked
+    plates with n faces each on the interface: the same step with and without the contact pair."""
+    from .contact import ContactPair, Friction
+    from .solver import State
+
+    rows = []
+    for n in face_counts:
+        k = max(2, round(math.sqrt(n)))
+        plate = meshmod.box_mesh(0.005 * k, 0.005 * k, 0.004, k, k, 1)
+        upper = meshmod.box_mesh(0.005 * k, 0.005 * k, 0.004, k, k, 1, origin=(0.0011, 0.0013, 0.004))
+        m = meshmod.merge(lower=plate, upper=upper)
+        bc = [loads.Fixed("lower.z0"), loads.NodalForce("upper.z1", (0.0, 0.0, -10.0 * n))]
+        pair = ContactPair("upper.z0", "lower.z1", Friction(0.2))
+        with_c = State(m, Material(), bc, Solver(), contact=[pair])
+        without = State(m, Material(), bc, Solver(), loop=with_c.loop)
+        t_with, t_without = _step_time(with_c, steps), _step_time(without, steps)
+        rows.append(dict(faces=k * k, elements=m.n_elements, loop=with_c.loop, step_s=t_with,
+                         contact_s_per_step=max(t_with - t_without, 0.0), contact_share=1 - t_without / t_with))
+    x = np.log([r["faces"] for r in rows])
+    y = np.log([max(r["contact_s_per_step"], 1e-12) for r in rows])
+    exponent = float(np.polyfit(x, y, 1)[0]) if len(rows) > 1 else float("nan")
+    return dict(rows=rows, scaling_exponent=exponent)
+
+
+def spring_contact_share(spring_file, steps=200):
+    """Share of a step spent in leaf contact for a spring definition (one-pass pairs between leaves)."""
+    from .contact import ContactPair, Friction
+    from .solver import State
+    from .spring import build_mesh, load_spring
+
+    spring = load_spring(spring_file)
+    m = build_mesh(spring)
+    n = len(spring.leaves)
+    pairs = [ContactPair(f"leaf_{k + 1}_top", f"leaf_{k}_bottom", Friction(0.15), symmetric=False)
+             for k in range(1, n)]
+    bc = [loads.Fixed("clamp")]
+    with_c = State(m, spring.material, bc, Solver(), contact=pairs)
+    without = State(m, spring.material, bc, Solver())
+    t_with, t_without = _step_time(with_c, steps), _step_time(without, steps)
+    return dict(spring=str(spring_file), elements=m.n_elements, slave_nodes=int(len(with_c.contact_data["sl_node"])),
+                step_s=t_with, contact_share=1 - t_without / t_with, loop=with_c.loop)
 
 
 def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repeats=5, vtu_samples=60):

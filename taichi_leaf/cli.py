@@ -59,6 +59,16 @@ def cmd_bench(args):
     from .bench import run_benchmark
 
     _init(args)
+    if args.contact:
+        from .bench import contact_scaling, spring_contact_share
+        res = dict(contact_scaling=contact_scaling(tuple(args.sizes)),
+                   spring=spring_contact_share(args.spring))
+        print(json.dumps(res, indent=2) if args.json else
+              "\n".join([f"{r['faces']:7d} faces: contact {1e3 * r['contact_s_per_step']:.3f} ms/step "
+                          f"({r['contact_share']:.0%} of the step, {r['loop']})" for r in res["contact_scaling"]["rows"]]
+                         + [f"scaling exponent {res['contact_scaling']['scaling_exponent']:.3f}",
+                            f"{res['spring']['spring']}: contact {res['spring']['contact_share']:.0%} of a step"]))
+        return 0
     res = run_benchmark(sizes=args.sizes, repeats=args.repeats, vtu_samples=args.vtu_samples)
     if args.json:
         print(json.dumps(res, indent=2))
@@ -143,6 +153,9 @@ def build_parser():
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--vtu-samples", type=int, default=60,
                    help="length of the VTU-overhead run, in energy samples (200 steps each)")
+    p.add_argument("--contact", action="store_true",
+                   help="contact benchmark instead: two plates with SIZES interface faces, and a spring")
+    p.add_argument("--spring", default=str(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"))
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -369,11 +369,20 @@ def result_fields(st):
     _, _, sigma = st.element_results()
     s6 = sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]]
     vm = von_mises(s6)
-    point = dict(displacement=st.displacements(), velocity=st.velocities(), contact_pressure=st.contact_pressure(),
+    point = dict(displacement=st.displacements(), velocity=st.velocities(),
                  von_mises_nodal=nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy()))
+    if st.contact:
+        r = st.contact_results()
+        state = np.zeros(st.n_nodes, np.int32)
+        np.maximum.at(state, r["node"], r["state"])
+        shear = np.zeros(st.n_nodes)
+        area = st.contact_data["node_area"]
+        np.add.at(shear, r["node"], np.linalg.norm(r["ft"], axis=1) * (r["state"] > 0))
+        point.update(contact_pressure=r["pressure"], contact_state=state,
+                     contact_shear=np.divide(shear, area, out=np.zeros_like(shear), where=area > 0))
     cell = dict(von_mises=vm, stress=s6)
-    if "leaf_id" in st.mesh.cell_data:
-        cell["leaf_id"] = np.asarray(st.mesh.cell_data["leaf_id"])
+    for name, values in st.mesh.cell_data.items():   # e.g. leaf_id
+        cell[name] = np.asarray(values)
     return point, cell
 
 

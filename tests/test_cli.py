@@ -80,3 +80,11 @@ def test_road_and_comfort_commands(tmp_path, capsys):
 def test_cli_bad_input_is_a_clear_error(capsys):
     assert main(["road", "--class", "Z", "--out", "/tmp/x.csv"]) == 2
     assert "Z" in capsys.readouterr().err
+
+
+def test_bench_contact_reports_scaling_and_spring_share(capsys):
+    spring = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "meshes" / "small_2leaf.toml")
+    assert main(["bench", "--contact", "--sizes", "64", "256", "--spring", spring, "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [r["faces"] for r in res["contact_scaling"]["rows"]] == [64, 256]
+    assert 0 < res["spring"]["contact_share"] < 1
