@@ -381,8 +381,11 @@ def result_fields(st):
         point.update(contact_pressure=r["pressure"], contact_state=state,
                      contact_shear=np.divide(shear, area, out=np.zeros_like(shear), where=area > 0))
     cell = dict(von_mises=vm, stress=s6)
-    for name, values in st.mesh.cell_data.items():   # e.g. leaf_id
+    for name, values in st.mesh.cell_data.items():   # e.g. leaf_id, also as point data (leaves share no nodes)
         cell[name] = np.asarray(values)
+        nodal = np.zeros(st.n_nodes, dtype=cell[name].dtype)
+        nodal[st.mesh.hexes.ravel()] = np.repeat(cell[name], 8)
+        point[name] = nodal
     return point, cell
 
 
