@@ -204,17 +204,17 @@ def three_point_stiffness(mu=None, P=100.0):
     bc.append(loads.NodalForce("load", (0, 0, -P), loads.Curve.smooth_ramp(0.05)))
     contact = [] if mu is None else [ContactPair("bot.z1", "top.z0", Friction(mu_s=mu), symmetric=False)]
     st = State(m, MAT, bc, Solver(energy_every=500), contact=contact)
-    relax(st, tol=1e-9)
-    return P / -st.displacements()[m.node_sets["load"], 2].mean()
+    e = relax(st, tol=1e-9)
+    return P / -st.displacements()[m.node_sets["load"], 2].mean(), e["friction_J"] / e["external_work_J"]
 
 
 @pytest.fixture(scope="module")
 def single_leaf_stiffness():
-    return three_point_stiffness()
+    return three_point_stiffness()[0]
 
 
 def test_two_frictionless_leaves_are_twice_as_stiff(single_leaf_stiffness):
-    ratio = three_point_stiffness(0.0) / single_leaf_stiffness
+    ratio = three_point_stiffness(0.0)[0] / single_leaf_stiffness
     print(f"\nfrictionless stack / single leaf: {ratio:.4f} (theory 2)")
     assert ratio == pytest.approx(2.0, rel=0.03)
 
@@ -226,8 +226,15 @@ def test_leaves_locked_at_their_ends_follow_two_layer_beam_theory(single_leaf_st
     higher next to the end, and mu = 20 lets those nodes slip early in the loading (2.9 x here), so the
     lock is made with mu = 1000. Elastic stick compliance of the penalty keeps it a few % below theory.
     """
-    ratio = three_point_stiffness(1000.0) / single_leaf_stiffness
-    print(f"\nlocked ends stack / single leaf: {ratio:.4f} (theory 4.57, bonded 8)")
+    k, slip_share = three_point_stiffness(20.0)
+    print(f"\nmu = 20: stack / single leaf {k / single_leaf_stiffness:.3f}, friction energy "
+          f"{slip_share:.2%} of the work: the ends slipped")
+    assert slip_share > 0.01
+    k, slip_share = three_point_stiffness(1000.0)
+    ratio = k / single_leaf_stiffness
+    print(f"locked ends stack / single leaf: {ratio:.4f} (theory 4.57, bonded 8), friction energy "
+          f"{slip_share:.2e} of the work")
+    assert slip_share < 1e-5                      # no slip: the ends are locked
     assert ratio == pytest.approx(4.57, rel=0.05)
 
 
