@@ -1,7 +1,6 @@
 """Contact and friction against the friction law, Coulomb mechanics, a patch test and the energy balance."""
 
 import math
-import warnings
 
 import numpy as np
 import pytest
