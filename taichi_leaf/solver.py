@@ -184,7 +184,8 @@ class State:
         data.update({k: cdata[k] for k in ("seg_nodes", "seg_set", "seg_eps", "sl_node", "sl_target", "sl_pair",
                                            "sl_area", "pair_par")})
         data.update(sl_seg=np.full(ns, -1), sl_xi=np.zeros((ns, 2)), sl_ft=np.zeros((ns, 3)), sl_fn=np.zeros(ns),
-                    sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_w=np.zeros(ns), sl_state=np.zeros(ns), sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
+                    sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_w=np.zeros(ns), sl_state=np.zeros(ns),
+                    sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
                     grid_start=np.zeros(ncell + 1), grid_segs=np.zeros(nseg), grid_cursor=np.zeros(ncell))
         self.arrays = {}
         for name, (dtype, ndim) in StatePack.members.items():
@@ -457,19 +458,20 @@ def run(st, duration, out_dir=None, vtu_every=None, progress=True, on_sample=Non
 
 
 def _check_stable(st, e, peak):
-    """Stop on non-finite energy or energy growing without input (balance error > 5 % of the peak)."""
+    """Stop on non-finite energy or energy created without input (balance error > +5 % of the peak)."""
     when = f"at step {st.step}, t = {st.time:.6g} s"
     if not all(math.isfinite(e[k]) for k in ("kinetic_J", "internal_J", "hourglass_J")):
         raise InstabilityError(f"non-finite energy {when}: the time step (dt = {st.dt:.4g} s, stable "
                                f"{st.ts.dt_stable:.4g} s) or a runaway load is the likely cause", st.step, st.time)
     strain = e["internal_J"] + e["hourglass_J"]
-    if peak > 0 and abs(e["balance_error_J"]) > 0.05 * peak:
+    if peak > 0 and e["balance_error_J"] > 0.05 * peak:
         hg = e["hourglass_J"] / strain if strain > 0 else 0.0
-        cause = ("hourglass modes (hourglass energy is {:.0%} of the strain energy)".format(hg) if hg > 0.5
-                 else f"the time step (dt = {st.dt:.4g} s, stable {st.ts.dt_stable:.4g} s) or penetration")
-        raise InstabilityError(f"energy grows without input {when}: balance error {e['balance_error_J']:.4g} J "
-                               f"is {abs(e['balance_error_J']) / peak:.1%} of the peak energy; likely cause: {cause}",
-                               st.step, st.time)
+        raise InstabilityError(
+            f"energy grows without input {when}: balance error {e['balance_error_J']:.4g} J is "
+            f"{e['balance_error_J'] / peak:.1%} of the peak energy; likely causes: the time step (dt = {st.dt:.4g} s, "
+            f"stable {st.ts.dt_stable:.4g} s), contact penetration (contact energy {e['contact_J']:.3g} J) or "
+            f"hourglass modes (hourglass energy {hg:.0%} of the strain energy; expected ~1/n^2 with n elements "
+            f"through a thickness)", st.step, st.time)
 
 
 def relax(st, tol=1e-8, max_steps=2_000_000, chunk=None, on_sample=None, force_tol=1e-5):
