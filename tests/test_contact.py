@@ -262,3 +262,51 @@ def test_hysteresis_loop_area_grows_with_mu_and_equals_friction_energy():
         else:
             assert abs(areas[mu]) < 0.005 * h[:, 4].max()     # ~0: a small fraction of the strain energy
     assert abs(areas[0.0]) < 0.1 * areas[0.1] < areas[0.1] < areas[0.3]
+
+
+def _closest_on_quads(points, quads, xs, iters=8):
+    """Brute force: distance from each point xs to each bilinear quad (clamped Gauss-Newton), (n, m)."""
+    P = points[quads]                                            # (m, 4, 3)
+    xi = np.zeros((len(xs), len(quads)))
+    eta = np.zeros_like(xi)
+    for _ in range(iters):
+        N = 0.25 * np.stack([(1 - xi) * (1 - eta), (1 + xi) * (1 - eta), (1 + xi) * (1 + eta), (1 - xi) * (1 + eta)], -1)
+        dxi = 0.25 * np.stack([-(1 - eta), 1 - eta, 1 + eta, -(1 + eta)], -1)
+        deta = 0.25 * np.stack([-(1 - xi), -(1 + xi), 1 + xi, 1 - xi], -1)
+        p = np.einsum("nma,mai->nmi", N, P)
+        t1 = np.einsum("nma,mai->nmi", dxi, P)
+        t2 = np.einsum("nma,mai->nmi", deta, P)
+        r = xs[:, None] - p
+        a11, a12, a22 = (t1 * t1).sum(-1), (t1 * t2).sum(-1), (t2 * t2).sum(-1)
+        b1, b2 = (t1 * r).sum(-1), (t2 * r).sum(-1)
+        det = a11 * a22 - a12 ** 2
+        xi = np.clip(xi + (a22 * b1 - a12 * b2) / det, -1, 1)
+        eta = np.clip(eta + (a11 * b2 - a12 * b1) / det, -1, 1)
+    N = 0.25 * np.stack([(1 - xi) * (1 - eta), (1 + xi) * (1 - eta), (1 + xi) * (1 + eta), (1 - xi) * (1 + eta)], -1)
+    return np.linalg.norm(xs[:, None] - np.einsum("nma,mai->nmi", N, P), axis=-1)
+
+
+def test_grid_search_finds_the_nearest_segment_like_brute_force():
+    """General surface-to-surface search on a wavy, tilted, non-matching pair of surfaces."""
+    lower = meshmod.box_mesh(0.08, 0.06, 0.004, 8, 6, 1, origin=(0, 0, -0.004))
+    upper = meshmod.box_mesh(0.05, 0.04, 0.004, 7, 5, 1, origin=(0.013, 0.011, 0.0))
+    for part in (lower, upper):                                   # a gentle wave keeps both surfaces close
+        part.points[:, 2] += 0.002 * np.sin(part.points[:, 0] * 60) * np.cos(part.points[:, 1] * 40)
+    m = meshmod.merge(lower=lower, upper=upper)
+    m.points[m.node_sets["upper"], 2] += 1e-4
+    st = State(m, MAT, [loads.Fixed("lower")], contact=[ContactPair("upper.z0", "lower.z1")])
+    st.energies()                                                 # runs the first search
+    cd = st.contact_data
+    seg = st.sl_seg.to_numpy()
+    pts = st.positions()
+    assert (seg >= 0).sum() > 0.8 * len(seg)
+    for target in (0, 1):                                         # both passes
+        k = np.where((cd["sl_target"] == target) & (seg >= 0))[0]
+        own = np.where(cd["seg_set"] == target)[0]
+        d = _closest_on_quads(pts, cd["seg_nodes"][own], pts[cd["sl_node"][k]])
+        found = _closest_on_quads(pts, cd["seg_nodes"][seg[k]], pts[cd["sl_node"][k]])[np.arange(len(k)), np.arange(len(k))]
+        assert np.allclose(found, d.min(axis=1), rtol=1e-9, atol=1e-12)
+        none = np.where((cd["sl_target"] == target) & (seg < 0))[0]   # nothing within the search radius
+        if len(none):
+            far = _closest_on_quads(pts, cd["seg_nodes"][own], pts[cd["sl_node"][none]])
+            assert far.min() >= cd["search_radius"] * (1 - 1e-12)
