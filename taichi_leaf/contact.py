@@ -105,7 +105,7 @@ class ContactPair:
             raise ValueError(f"ContactPair.damping_percent={self.damping_percent!r}: must lie in [0, 100]")
 
 
-def _face_owner(hexes, faces):
+def _face_owner(hexes, faces, set_name):
     """Element owning each quad of ``faces`` (matched on the sorted node ids)."""
     owner = {}
     for e, h in enumerate(hexes):
@@ -115,7 +115,7 @@ def _face_owner(hexes, faces):
     for k, q in enumerate(faces):
         key = tuple(sorted(q))
         if key not in owner:
-            raise ValueError(f"face {k} {list(q)} is not a face of any element")
+            raise ValueError(f"face set {set_name!r}: face {k} {list(q)} is not a face of any element")
         out[k] = owner[key]
     return out
 
@@ -123,6 +123,13 @@ def _face_owner(hexes, faces):
 def _quad_areas(points, faces):
     p = points[faces]
     return 0.5 * np.linalg.norm(np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1]), axis=1)
+
+
+def _tributary_area(points, faces):
+    """Per node of the mesh: a quarter of the area of each face of ``faces`` it belongs to."""
+    area = np.zeros(len(points))
+    np.add.at(area, faces.ravel(), np.repeat(_quad_areas(points, faces) / 4, 4))
+    return area
 
 
 def compile_contact(mesh, pairs, material, vol):
@@ -141,12 +148,12 @@ def compile_contact(mesh, pairs, material, vol):
         for name, faces in ((pair.a, fa), (pair.b, fb)):
             if name not in seen:
                 seen.add(name)
-                np.add.at(node_area, faces.ravel(), np.repeat(_quad_areas(points, faces) / 4, 4))
+                node_area += _tributary_area(points, faces)
         fr = pair.friction
         params.append((fr.mu_s, fr.mu_k, fr.gamma, pair.damping_percent / 100.0, 2.0 if pair.symmetric else 1.0))
-        passes = [(fa, fb), (fb, fa)] if pair.symmetric else [(fa, fb)]
-        for pass_id, (slave_faces, master_faces) in enumerate(passes):
-            owner = _face_owner(mesh.hexes, master_faces)
+        passes = [(fa, fb, pair.b), (fb, fa, pair.a)] if pair.symmetric else [(fa, fb, pair.b)]
+        for pass_id, (slave_faces, master_faces, master_name) in enumerate(passes):
+            owner = _face_owner(mesh.hexes, master_faces, master_name)
             area = _quad_areas(points, master_faces)
             seg_nodes.append(master_faces)
             seg_set.append(np.full(len(master_faces), n_sets, np.int32))
@@ -155,8 +162,7 @@ def compile_contact(mesh, pairs, material, vol):
             diag = max(diag, np.linalg.norm(pm[:, 2] - pm[:, 0], axis=1).max(),
                        np.linalg.norm(pm[:, 3] - pm[:, 1], axis=1).max())
             nodes = np.unique(slave_faces)
-            trib = np.zeros(len(points))
-            np.add.at(trib, slave_faces.ravel(), np.repeat(_quad_areas(points, slave_faces) / 4, 4))
+            trib = _tributary_area(points, slave_faces)
             sl_node.append(nodes)
             sl_target.append(np.full(len(nodes), n_sets, np.int32))
             sl_pair.append(np.full(len(nodes), p, np.int32))
@@ -174,16 +180,16 @@ def compile_contact(mesh, pairs, material, vol):
     return dict(seg_nodes=seg_nodes, seg_set=np.concatenate(seg_set), seg_eps=np.concatenate(seg_eps),
                 sl_node=np.concatenate(sl_node).astype(np.int32), sl_target=np.concatenate(sl_target),
                 sl_pair=np.concatenate(sl_pair), sl_area=np.concatenate(sl_area), sl_pass=np.concatenate(sl_pass),
-                pair_par=np.array(params, float), node_area=node_area, grid_origin=origin, grid_cell=cell, grid_dims=dims,
-                search_radius=cell)
+                pair_par=np.array(params, float), node_area=node_area, grid_origin=origin, grid_cell=cell,
+                grid_dims=dims, search_radius=cell)
 
 
 def empty_contact():
     """Placeholder arrays (one inactive entry) so models without contact share the kernels."""
     return dict(seg_nodes=np.zeros((1, 4), np.int32), seg_set=np.full(1, -1, np.int32), seg_eps=np.zeros(1),
                 sl_node=np.zeros(1, np.int32), sl_target=np.full(1, -2, np.int32), sl_pair=np.zeros(1, np.int32),
-                sl_area=np.zeros(1), sl_pass=np.zeros(1, np.int32), pair_par=np.zeros((1, 5)), node_area=None, grid_origin=np.zeros(3), grid_cell=1.0,
-                grid_dims=np.ones(3, int), search_radius=0.0)
+                sl_area=np.zeros(1), sl_pass=np.zeros(1, np.int32), pair_par=np.zeros((1, 5)), node_area=None,
+                grid_origin=np.zeros(3), grid_cell=1.0, grid_dims=np.ones(3, int), search_radius=0.0)
 
 
 # -------------------------------------------------------------------- Taichi
