@@ -1,0 +1,381 @@
+"""Analysis stages of a leaf spring: preload (stage 1, paper section 3.2), static rate, test stand.
+
+Supports (all stages, so a later stage can start from the state an earlier one left):
+
+* the centre bolt: the nodes of every leaf in the centre plane x = 0 are fixed in x and y (it locates
+  the leaves along and across the spring; without it a frictionless lower leaf has no x stiffness);
+* the eyes: the pin lines of 'eye_front' and 'eye_rear' (see ``spring_mesh``) are held in z
+  (rollers). With the bolt fixing x this is the pin + roller stand up to a rigid x translation: under
+  a vertical clamp load the pin's x reaction is zero, so forces, stresses and contact are the same;
+* the clamp (U-bolts / axle seat): 'clamp_top' (main leaf top within the clamp) and 'clamp_bottom'
+  (lowest leaf bottom within the clamp) are prescribed in z.
+
+Preload closes the centre gaps (``spring.centre_gaps``): 'clamp_top' moves down by ``split`` of the
+total gap and 'clamp_bottom' up by the rest over a smooth ramp, then both hold and ``solver.relax``
+finds the quasi-static equilibrium. The stand test and the static rate start a new State from the
+preloaded one (``transfer_state``: positions, velocities, contact and friction state) whose clamp
+curves start at the preload closure and add the stand motion: deflection = upward clamp motion (the
+axle pushing the spring towards flat), force = net upward force of the clamp on the spring.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import io as io_mod
+from . import loads as L
+from .config import Solver
+from .contact import ContactPair, Friction
+from .solver import State, StatePack, relax, run
+from .spring import build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate, spring_mass, surface_height
+
+# Load, curve and contact-pair parameter (friction, penalty) arrays of a State: built for each stage from
+# its own loads and pairs, never transferred.
+_LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
+                "pair_par"}
+
+
+@dataclass
+class Preloaded:
+    """The result of ``preload``: the relaxed State, its report and what a later stage needs."""
+
+    state: State
+    report: dict
+    spring: object
+    friction: Friction
+    closure_top: float         # z displacement of 'clamp_top' at the end of the preload (m, down < 0)
+    closure_bottom: float      # z displacement of 'clamp_bottom' (m, up > 0)
+    contact_kw: dict = field(default_factory=dict)
+    solver: Solver = None
+    plates: dict = None        # clamp station set -> z displacement at the end of the preload (m)
+
+
+def spring_mesh(spring):
+    """build_mesh plus the node sets 'bolt' (centre plane x = 0, all leaves), 'bolt_y' (its nodes nearest
+    the centre line y = 0), 'eye_front_pin' / 'eye_rear_pin' (the eye end face's node line nearest the
+    leaf's mid-surface: a pin axis; holding the whole end face, which the arc tilts, would also hold its
+    rotation) and, per station along the clamp, 'clamp_top@i' / 'clamp_bottom@i'."""
+    mesh = build_mesh(spring)
+    p = mesh.points
+    h = spring.element_length
+    bolt = np.where(np.abs(p[:, 0]) < 1e-6 * h)[0]
+    if len(bolt) == 0:
+        raise ValueError(f"spring {spring.name!r}: no mesh nodes in the centre plane x = 0")
+    ay = np.abs(p[bolt, 1])
+    mesh.node_sets["bolt"] = bolt
+    mesh.node_sets["bolt_y"] = bolt[ay <= ay.min() + 1e-9 * spring.leaves[0].width]
+    for eye in ("eye_front", "eye_rear"):
+        ids = mesh.node_sets[eye]
+        q = p[ids][:, [0, 2]] - p[ids][:, [0, 2]].mean(axis=0)
+        axis = np.linalg.svd(q, full_matrices=False)[2][0]      # across the thickness, in the x-z plane
+        d = np.abs(q @ axis)
+        mesh.node_sets[f"{eye}_pin"] = ids[d <= d.min() + 1e-6 * spring.leaves[0].thickness]
+    for side in ("clamp_top", "clamp_bottom"):
+        ids = mesh.node_sets[side]
+        xs = np.round(p[ids, 0] / h, 6)
+        for i, x in enumerate(np.unique(xs)):
+            mesh.node_sets[f"{side}@{i}"] = ids[xs == x]
+    return mesh
+
+
+def clamp_plates(spring, mesh, closure_top, closure_bottom):
+    """Per clamp station (set name -> z displacement) of the clamp seats at the end of the preload.
+
+    The top seat follows the main leaf's free top surface moved down by ``closure_top``; the bottom seat
+    is that surface offset by the stack thickness (concentric), moved so that at x = 0 the lowest leaf's
+    bottom rises by ``closure_bottom``: every leaf in the clamp is bent onto the main leaf's curvature,
+    as the centre bolt does. (Moving each clamp surface rigidly would squeeze the leaves through their
+    thickness by the difference of their curvatures: ~0.1 mm over a 60 mm clamp, hundreds of kN.)
+    """
+    p = mesh.points
+    top = spring.leaves[0]
+    depth = top.thickness / 2 + sum(l.thickness for l in spring.leaves[1:])
+    out = {}
+    ids = mesh.node_sets["clamp_bottom"]
+    z_bot0 = p[ids[np.argmin(np.abs(p[ids, 0]))], 2]
+    shift = z_bot0 + closure_bottom - surface_height(top, -top.thickness / 2, -depth, 0.0)
+    for side in ("clamp_top", "clamp_bottom"):
+        k = 0
+        while f"{side}@{k}" in mesh.node_sets:
+            name = f"{side}@{k}"
+            sel = mesh.node_sets[name]
+            if side == "clamp_top":
+                out[name] = float(closure_top)
+            else:
+                x = p[sel, 0].mean()
+                out[name] = float(surface_height(top, -top.thickness / 2, -depth, x) + shift - p[sel, 2].mean())
+            k += 1
+    return out
+
+
+def leaf_contacts(spring, friction, damping_percent=10.0, penalty_scale=0.1):
+    """One contact pass per leaf pair: the lower (shorter) leaf's top on the bottom of the leaf above."""
+    return [ContactPair(f"leaf_{k + 1}_top", f"leaf_{k}_bottom", friction, penalty_scale=penalty_scale,
+                        damping_percent=damping_percent, symmetric=False)
+            for k in range(1, len(spring.leaves))]
+
+
+def _cantilever(x, p):
+    """Deflection at x of a unit-EI cantilever (fixed at 0) under a unit load at p."""
+    return x * x * (3 * p - x) / 6 if x <= p else p * p * (3 * x - p) / 6
+
+
+def rate_tip_contact(spring):
+    """Beam theory of a frictionless stack whose leaves touch only at the tips of the lower leaves (N/m).
+
+    Each half of each leaf is a cantilever from the clamp edge (length l_k = (length_k - clamp) / 2);
+    leaf 1 carries the eye load at l_1, leaf k+1 pushes leaf k at its tip l_{k+1}, and the two deflect
+    alike there. rate_stepped_stack instead lets every leaf follow one curvature over the overlap
+    (contact everywhere), which is stiffer: 357 against 331 kN/m for meshes/small_2leaf.toml.
+    """
+    n = len(spring.leaves)
+    l = [(leaf.length - spring.clamp_length) / 2 for leaf in spring.leaves]
+    EI = [spring.material.E * leaf.width * leaf.thickness ** 3 / 12 for leaf in spring.leaves]
+
+    def w(k, x, q):            # deflection of leaf k at x: eye load 1 on leaf 0, contact forces q
+        loads = [(1.0, l[0])] if k == 0 else []
+        if k < n - 1:
+            loads.append((-q[k], l[k + 1]))
+        if k > 0:
+            loads.append((q[k - 1], l[k]))
+        return sum(P * _cantilever(x, p) for P, p in loads) / EI[k]
+
+    if n > 1:   # compatibility at every lower tip, linear in q: solve with unit columns
+        def residual(q):
+            return np.array([w(k, l[k + 1], q) - w(k + 1, l[k + 1], q) for k in range(n - 1)])
+        r0 = residual(np.zeros(n - 1))
+        A = np.column_stack([residual(np.eye(n - 1)[j]) - r0 for j in range(n - 1)])
+        q = np.linalg.solve(A, -r0)
+    else:
+        q = np.zeros(0)
+    return 2.0 / w(0, l[0], q)   # clamp force 2 (a unit load at each eye) over the eye deflection
+
+
+def first_mode_estimate(spring):
+    """Rough first vertical frequency on the stand (Hz): beam-theory rate and half the spring's mass."""
+    return math.sqrt(rate_stepped_stack(spring) / (0.5 * spring_mass(spring))) / (2 * math.pi)
+
+
+def _supports():
+    return [L.Fixed("bolt", "x"), L.Fixed("bolt_y", "y"), L.Fixed("eye_front_pin", "z"), L.Fixed("eye_rear_pin", "z")]
+
+
+def _clamp_loads(plates, closure_curve, motion=None):
+    """Prescribed z of every clamp station: its plate displacement times closure_curve (scalar 1 = closed)
+    plus the stand motion (a Curve, m, the same for all stations) if given."""
+    out = []
+    for name, dz in plates.items():
+        if motion is None:
+            out.append(L.Displacement(name, "z", closure_curve, scale=dz))
+        else:
+            t = np.asarray(motion.times, float)
+            out.append(L.Displacement(name, "z", L.Curve(tuple(t), tuple(dz + np.asarray(motion.values, float)))))
+    return out
+
+
+def clamp_force(st):
+    """Net upward force (N) of the clamp on the spring: z reactions of 'clamp_top' and 'clamp_bottom'."""
+    return float(st.reaction("clamp_top")[2] + st.reaction("clamp_bottom")[2])
+
+
+def tip_pressure(st, spring):
+    """Where the interleaf contact force is highest, per leaf pair (k on k+1).
+
+    The slave (lower leaf top) normal forces are summed per station along the leaf (reference x) into a
+    line load; reported: x of its peak outside the clamp, the lower leaf's tip x, the peak's distance to
+    the nearer tip, and the share of the pair's contact force carried within one element of the tips.
+    """
+    r = st.contact_results()
+    if r is None:
+        return []
+    X = st.mesh.points
+    out = []
+    for p in range(len(st.contact)):
+        sel = (r["pair"] == p) & (r["fn"] > 0)
+        nodes, fn = r["node"][sel], r["fn"][sel]
+        k = p + 1
+        lower = spring.leaves[k]
+        x_all = X[st.mesh.node_sets[f"leaf_{k + 1}"], 0]
+        x_tip = float(np.abs(x_all).max())
+        xs = np.round(X[nodes, 0], 9)
+        stations, inv = np.unique(xs, return_inverse=True)
+        line = np.bincount(inv, weights=fn, minlength=len(stations))
+        total = float(fn.sum())
+        outside = np.abs(stations) > spring.clamp_length / 2 + 1e-9
+        if not outside.any() or total <= 0:
+            out.append(dict(pair=f"{k}/{k + 1}", x_peak_m=None, x_tip_m=x_tip, total_N=total))
+            continue
+        i = np.argmax(np.where(outside, line, -np.inf))
+        near_tip = np.abs(stations) >= x_tip - spring.element_length * 1.01
+        out.append(dict(pair=f"{k}/{k + 1}", x_peak_m=float(stations[i]), x_tip_m=x_tip,
+                        peak_to_tip_m=float(x_tip - abs(stations[i])), peak_force_N=float(line[i]),
+                        total_N=total, tip_share=float(line[near_tip].sum() / total),
+                        clamp_share=float(line[~outside].sum() / total),
+                        peak_pressure_Pa=float(r["pressure"][nodes].max()), lower_leaf_length_m=lower.length))
+    return out
+
+
+def preload(spring, friction=None, split=0.5, t_ramp=None, solver=None, damping_percent=10.0,
+            penalty_scale=0.1, tol=1e-7, force_tol=1e-5, max_steps=2_000_000):
+    """Stage 1: close the centre gaps with the clamp and relax to quasi-static equilibrium.
+
+    split: share of the total centre gap closed by 'clamp_top' moving down (the rest by 'clamp_bottom'
+    moving up). friction: interleaf friction (default frictionless). t_ramp: closing time (s), default
+    3 periods of the estimated first mode. tol: residual kinetic energy / strain energy that relax must
+    reach (the issue asks < 1e-6).
+    Returns ``Preloaded`` (state, report, ...); report keys: residual_kinetic_ratio,
+    residual_force_ratio, strain_energy_J, clamp_force_N (z reaction on 'clamp_top', the bolt's pull,
+    positive = pressing the stack together), net_clamp_force_N, centre_gap_m, steps, simulated_s,
+    wall_s, dt_s, contact (tip_pressure per leaf pair).
+    """
+    if not 0 <= split <= 1:
+        raise ValueError(f"split={split!r}: must lie in [0, 1]")
+    solver = solver or Solver(energy_every=200)
+    friction = Friction(0.0) if friction is None else friction
+    gap = float(sum(centre_gaps(spring)))
+    t_ramp = t_ramp or 3.0 / first_mode_estimate(spring)
+    ramp = L.Curve.smooth_ramp(t_ramp)
+    mesh = spring_mesh(spring)
+    ckw = dict(damping_percent=damping_percent, penalty_scale=penalty_scale)
+    top, bottom = -split * gap, (1 - split) * gap
+    plates = clamp_plates(spring, mesh, top, bottom)
+    loads = _supports() + _clamp_loads(plates, ramp)
+    st = State(mesh, spring.material, loads, solver, contact=leaf_contacts(spring, friction, **ckw))
+    t0 = time.perf_counter()
+    e = relax(st, tol=tol, max_steps=max_steps, force_tol=force_tol)
+    wall = time.perf_counter() - t0
+    strain = e["internal_J"] + e["hourglass_J"] + e["contact_J"]
+    report = dict(residual_kinetic_ratio=e["residual_kinetic_ratio"], residual_force_ratio=e["residual_force_ratio"],
+                  strain_energy_J=strain, kinetic_J=e["kinetic_J"],
+                  clamp_force_N=float(-st.reaction("clamp_top")[2]), net_clamp_force_N=clamp_force(st),
+                  centre_gap_m=gap, closure_top_m=top, closure_bottom_m=bottom, steps=st.step,
+                  simulated_s=st.time, wall_s=wall, dt_s=st.dt, t_ramp_s=t_ramp, elements=st.n_elements,
+                  contact=tip_pressure(st, spring))
+    return Preloaded(st, report, spring, friction, top, bottom, ckw, solver, plates)
+
+
+def transfer_state(dst, src):
+    """Copy the nodal, element and contact state of ``src`` into ``dst`` (same mesh and contact pairs,
+    other loads): the later stage goes on from where the earlier one stopped, stick forces included.
+    Energy sums are copied too; ``dst``'s balance is referred to its first energy sample."""
+    for name in StatePack.members:
+        if name in _LOAD_ARRAYS:
+            continue
+        dst.arrays[name].from_numpy(src.arrays[name].to_numpy())
+    dst._started = True       # src's velocities are already the half-step ones of the central difference
+    dst.energy0 = None
+    dst.energies()
+
+
+def _continue(pre, top_motion, friction=None, solver=None):
+    """A State that goes on from ``pre``: clamp curves = preload closure + top_motion (same for both)."""
+    friction = pre.friction if friction is None else friction
+    st = State(pre.state.mesh, pre.spring.material, _supports() + _clamp_loads(pre.plates, None, top_motion),
+               solver or pre.solver,
+               contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
+    transfer_state(st, pre.state)
+    return st
+
+
+def static_rate(pre, delta=None, t_ramp=None, tol=1e-7, force_tol=1e-5):
+    """Static rate (N/m) from the preloaded state: the clamp moved up by ``delta`` (default 1 % of the
+    span's beam-theory deflection scale: 0.2 mm per 100 mm of span), relaxed; rate = force change /
+    delta. Returns dict rate_N_m, rate_stepped_stack_N_m, rate_ratio (to it), rate_tip_contact_N_m,
+    rate_ratio_tip_contact, rate_triangular_plate_N_m, delta_m, force_before_N, force_after_N, wall_s."""
+    spring = pre.spring
+    delta = delta or 2e-3 * spring.span
+    t_ramp = t_ramp or 3.0 / first_mode_estimate(spring)
+    ramp = L.Curve.smooth_ramp(t_ramp)
+    st = _continue(pre, L.Curve(ramp.times, tuple(delta * np.asarray(ramp.values))))
+    f0 = clamp_force(st)
+    t0 = time.perf_counter()
+    e = relax(st, tol=tol, force_tol=force_tol)
+    k = (clamp_force(st) - f0) / delta
+    kb, kt = rate_stepped_stack(spring), rate_tip_contact(spring)
+    return dict(rate_N_m=k, rate_stepped_stack_N_m=kb, rate_ratio=k / kb, rate_tip_contact_N_m=kt,
+                rate_ratio_tip_contact=k / kt, rate_triangular_plate_N_m=rate_triangular_plate(spring),
+                delta_m=delta, force_before_N=f0,
+                force_after_N=clamp_force(st), residual_kinetic_ratio=e["residual_kinetic_ratio"],
+                wall_s=time.perf_counter() - t0)
+
+
+def stand_motion(amplitude, frequency, cycles, offset=0.0, t_ramp=None, points_per_cycle=256):
+    """Clamp motion (m, up): a smooth ramp from 0 to offset - amplitude over t_ramp, then
+    offset - amplitude cos(2 pi f (t - t_ramp)) = offset + amplitude sin(2 pi f (t - t_ramp) - pi/2) for
+    ``cycles`` cycles. Starting the sine at its low point keeps the velocity continuous at the switch
+    (a kink there would ring the spring's first mode). Returns (Curve, t_ramp)."""
+    t_ramp = t_ramp if t_ramp is not None else 0.5 / frequency
+    if not t_ramp > 0:
+        raise ValueError(f"t_ramp={t_ramp!r}: must be > 0 s")
+    n_r = max(16, int(points_per_cycle * t_ramp * frequency))
+    tr = np.linspace(0.0, t_ramp, n_r + 1)
+    ts = np.linspace(0.0, cycles / frequency, int(cycles * points_per_cycle) + 1)[1:]
+    t = np.concatenate([tr, t_ramp + ts])
+    d = np.concatenate([(offset - amplitude) * 0.5 * (1 - np.cos(np.pi * tr / t_ramp)),
+                        offset - amplitude * np.cos(2 * np.pi * frequency * ts)])
+    return L.Curve(tuple(t), tuple(d)), t_ramp
+
+
+def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t_ramp=None, out_csv=None,
+               samples_per_cycle=200, damping_alpha=0.0, **preload_kw):
+    """Test stand: eyes on the stand, the clamp moved up (``stand_motion``: smooth ramp over t_ramp,
+    default half a cycle, then offset + amplitude sin for ``cycles`` cycles), from the preloaded state.
+    damping_alpha: mass-proportional damping (1/s) during the stand run, 0 = none; its dissipation is in
+    damping_J_cycle with the contact damping's.
+
+    pre: a ``Preloaded`` (from ``preload``) or a Spring (preloaded first with ``preload_kw``).
+    friction: the interleaf friction of the stand run (default: the preload's).
+    Writes ``out_csv`` (deflection_m, force_N, time_s) if given. Returns dict: loop_area_J (last cycle,
+    np.trapezoid of force over deflection), friction_J_cycle, damping_J_cycle (contact and mass damping),
+    secant_stiffness_N_m (force range / deflection range, last cycle), dynamic_stiffness_N_m (first
+    harmonic of force / amplitude), loss_angle_deg, wall_s, simulated_s, steps, dt_s, history (arrays).
+    """
+    if not (amplitude > 0 and frequency > 0 and cycles >= 1):
+        raise ValueError(f"amplitude={amplitude!r}, frequency={frequency!r}, cycles={cycles!r}: must be > 0, > 0, >= 1")
+    if not isinstance(pre, Preloaded):
+        pre = preload(pre, friction=friction if friction is not None else Friction(0.0), **preload_kw)
+    motion, t_ramp = stand_motion(amplitude, frequency, cycles, offset, t_ramp)
+    dt = pre.state.dt
+    every = max(1, int(round(1.0 / (frequency * samples_per_cycle * dt))))
+    solver = Solver(dt=pre.solver.dt, dt_safety=pre.solver.dt_safety, mass_scaling_dt=pre.solver.mass_scaling_dt,
+                    damping_alpha=damping_alpha, energy_every=every,
+                    contact_search_every=pre.solver.contact_search_every)
+    st = _continue(pre, motion, friction, solver)
+    clamp = np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
+    d0 = st.displacements()[clamp, 2].mean()
+    hist = []
+
+    def sample(st, e):
+        hist.append((st.time, st.displacements()[clamp, 2].mean() - d0, clamp_force(st), e["friction_J"],
+                     e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"]))
+
+    sample(st, st.energies())
+    t0 = time.perf_counter()
+    duration = t_ramp + cycles / frequency
+    run(st, duration, progress=False, on_sample=sample, label="stand")
+    wall = time.perf_counter() - t0
+    h = np.array(hist)
+    t, d, f = h[:, 0], h[:, 1], h[:, 2]
+    last = t >= duration - 1.0 / frequency - 0.5 * every * dt
+    tl, dl, fl = t[last], d[last], f[last]
+    area = float(np.trapezoid(fl, dl))
+    w = 2 * np.pi * frequency * (tl - t_ramp) - np.pi / 2          # phase of the clamp motion's sine
+    A = np.column_stack([np.ones_like(w), np.sin(w), np.cos(w)])
+    c = np.linalg.lstsq(A, fl, rcond=None)[0]
+    if out_csv is not None:
+        Path(out_csv).parent.mkdir(parents=True, exist_ok=True)
+        io_mod.write_csv(out_csv, {"deflection_m": d, "force_N": f, "time_s": t},
+                         header_comment=f"stand test {pre.spring.name}: amplitude {amplitude} m, frequency "
+                                        f"{frequency} Hz, cycles {cycles}, offset {offset} m; deflection = clamp "
+                                        f"up from the preloaded state, force = net upward clamp force")
+    return dict(loop_area_J=area, friction_J_cycle=float(h[last, 3][-1] - h[last, 3][0]),
+                damping_J_cycle=float(h[last, 4][-1] - h[last, 4][0]),
+                secant_stiffness_N_m=float(np.ptp(fl) / np.ptp(dl)),
+                dynamic_stiffness_N_m=float(math.hypot(c[1], c[2]) / amplitude),
+                loss_angle_deg=float(math.degrees(math.atan2(c[2], c[1]))),
+                strain_energy_max_J=float(h[:, 5].max()), kinetic_max_last_J=float(h[last, 6].max()),
+                wall_s=wall, simulated_s=duration, steps=st.step, dt_s=st.dt, sample_every=every,
+                history=dict(time_s=t, deflection_m=d, force_N=f, friction_J=h[:, 3]), state=st, preload=pre)
