@@ -55,6 +55,21 @@ def cmd_demo(args):
     return 0
 
 
+def cmd_run(args):
+    """Run a simulation described by a run file (stand test: preload, then clamp cycles)."""
+    from .experiment import load_run, run_stand
+
+    cfg = load_run(args.run_file)       # checked before any kernel runs
+    _init(args)
+    report = run_stand(cfg, out=args.out)
+    s = report["stand"]
+    print(f"{cfg['spring'].name}, friction {report['friction']}: preload clamp force "
+          f"{report['preload']['clamp_force_N']:.4g} N; last cycle loop area {s['loop_area_J']:.4g} J "
+          f"(friction {s['friction_J_cycle']:.4g} J), secant {s['secant_stiffness_N_m']:.4g} N/m, "
+          f"dynamic {s['dynamic_stiffness_N_m']:.4g} N/m; files in {args.out or cfg['out']}")
+    return 0
+
+
 def cmd_bench(args):
     from .bench import run_benchmark
 
@@ -147,6 +162,11 @@ def build_parser():
     p.add_argument("--nz", type=int, default=2, help="elements through the thickness")
     p.add_argument("--load", type=float, default=-20.0, help="tip load in N (z)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("run", help=cmd_run.__doc__)
+    p.add_argument("run_file")
+    p.add_argument("--out", default=None, help="output folder (default: [run] out of the file)")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("bench", help="element-cycles/s of the kernels against the numpy baseline")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])

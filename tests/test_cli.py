@@ -88,3 +88,33 @@ def test_bench_contact_reports_scaling_and_spring_share(capsys):
     res = json.loads(capsys.readouterr().out)
     assert [r["faces"] for r in res["contact_scaling"]["rows"]] == [64, 256]
     assert 0 < res["spring"]["contact_share"] < 1
+
+
+MESHES = __import__("pathlib").Path(__file__).resolve().parents[1] / "meshes"
+
+
+def test_run_stand_file_writes_loop_and_report(tmp_path, capsys):
+    run = tmp_path / "stand.toml"
+    run.write_text(f'[run]\nkind = "stand"\nspring = "{MESHES / "stand_small.toml"}"\nfriction = "rusty_dry"\n'
+                   f"[stand]\namplitude = 0.001\nfrequency = 20.0\ncycles = 2\noffset = 0.001\n")
+    assert main(["run", str(run), "--out", str(tmp_path / "out")]) == 0
+    loop = io.read_csv(tmp_path / "out" / "force_deflection.csv")
+    assert {"deflection_m", "force_N", "time_s"} <= set(loop)
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    s = report["stand"]
+    assert s["loop_area_J"] == pytest.approx(s["friction_J_cycle"], rel=0.02)   # loop = friction energy
+    assert report["preload"]["residual_kinetic_ratio"] < 1e-6
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[run]\nkind = "stand"\nspring = "x.toml"\n[stand]\namplitude = 0.001\nfrequncy = 20.0\n',
+     "unknown key 'frequncy'"),
+    ('[run]\nkind = "road"\nspring = "x.toml"\n', "only 'stand' runs"),
+    ('[run]\nkind = "stand"\nspring = "x.toml"\n[stand]\namplitude = -1\nfrequency = 1\n', "amplitude = -1"),
+])
+def test_run_file_errors_name_the_key(tmp_path, capsys, text, message):
+    run = tmp_path / "bad.toml"
+    run.write_text(text)
+    assert main(["run", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert str(run) in err and message in err

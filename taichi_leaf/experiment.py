@@ -1,0 +1,87 @@
+"""Run files (TOML) for ``taichi-leaf run``: what to simulate, read and checked before any kernel runs.
+
+A stand run (the only kind so far; the road run comes with the vehicle coupling)::
+
+    [run]
+    kind = "stand"
+    spring = "small_2leaf.toml"      # path relative to this file
+    friction = "dry_clean"           # a Table 2 preset, "none", or a table {mu_s, mu_k, gamma}
+    out = "runs/stand"               # optional, relative to the working directory
+
+    [stand]
+    amplitude = 0.002                # m, clamp motion up and down
+    frequency = 20.0                 # Hz
+    cycles = 2
+    offset = 0.0                     # m, mean clamp displacement from the preloaded state
+"""
+
+import json
+import math
+from pathlib import Path
+
+from .contact import Friction, friction_preset
+from .spring import load_spring, tomllib
+
+_KEYS = {"run": {"kind", "spring", "friction", "out"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
+
+
+def _fail(path, msg):
+    raise ValueError(f"{path}: {msg}")
+
+
+def load_run(path):
+    """Read a run file; unknown tables or keys, missing keys and bad values name the file and key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        _fail(path, "no such run file")
+    except tomllib.TOMLDecodeError as e:
+        _fail(path, f"invalid TOML: {e}")
+    for table, content in data.items():
+        if table not in _KEYS:
+            _fail(path, f"unknown table [{table}]; known: {', '.join('[' + k + ']' for k in _KEYS)}")
+        for key in content:
+            if key not in _KEYS[table]:
+                _fail(path, f"[{table}] unknown key {key!r}; known: {', '.join(sorted(_KEYS[table]))}")
+    run = data.get("run") or _fail(path, "missing table [run]")
+    if run.get("kind") != "stand":
+        _fail(path, f"[run] kind = {run.get('kind')!r}: only 'stand' runs exist so far")
+    if "spring" not in run:
+        _fail(path, "[run] missing key 'spring'")
+    stand = data.get("stand") or _fail(path, "missing table [stand]")
+    for key in ("amplitude", "frequency"):
+        val = stand.get(key)
+        if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            _fail(path, f"[stand] {key} = {val!r}: must be a number > 0")
+    cycles = stand.get("cycles", 2)
+    if not (isinstance(cycles, int) and cycles >= 1):
+        _fail(path, f"[stand] cycles = {cycles!r}: must be an integer >= 1")
+    offset = stand.get("offset", 0.0)
+    if not (isinstance(offset, (int, float)) and math.isfinite(offset)):
+        _fail(path, f"[stand] offset = {offset!r}: must be a number (m)")
+    fr = run.get("friction", "none")
+    try:
+        friction = (Friction(0.0) if fr == "none" else friction_preset(fr) if isinstance(fr, str)
+                    else Friction(**fr))
+    except (TypeError, ValueError) as e:
+        _fail(path, f"[run] friction = {fr!r}: {e}")
+    spring = load_spring(path.parent / run["spring"])
+    return dict(kind="stand", spring=spring, friction=friction, out=run.get("out", "runs/" + path.stem),
+                amplitude=float(stand["amplitude"]), frequency=float(stand["frequency"]), cycles=cycles,
+                offset=float(offset))
+
+
+def run_stand(cfg, out=None):
+    """Preload, then the stand cycles; writes force_deflection.csv and report.json into the out folder."""
+    from .stages import preload, stand_test
+
+    out = Path(out or cfg["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    pre = preload(cfg["spring"], friction=cfg["friction"])
+    res = stand_test(pre, cfg["amplitude"], cfg["frequency"], cfg["cycles"], cfg["offset"],
+                     out_csv=out / "force_deflection.csv")
+    keep = {k: v for k, v in res.items() if k not in ("history", "state", "preload")}
+    report = dict(spring=cfg["spring"].name, friction=cfg["friction"].name, preload=pre.report, stand=keep)
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    return report
