@@ -124,6 +124,10 @@ class StatePack:
 
 
 Pack = StatePack.type
+# Load, curve and contact-pair parameter (friction, penalty) arrays: built for each State from its own
+# loads and pairs, never taken over by continue_from.
+_LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
+                "pair_par"}
 
 
 class State:
@@ -222,6 +226,17 @@ class State:
     def set_positions(self, x):
         self.x.from_numpy(np.asarray(x, float).reshape(self.n_nodes, 3))
         self._started = self.step > 0
+
+    def continue_from(self, src):
+        """Take over the nodal, element and contact state of ``src`` (same mesh and contact pairs, other
+        loads): a later stage goes on where an earlier one stopped, stick forces included. Energy sums
+        are copied too; this State's balance is referred to its first energy sample."""
+        for name in StatePack.members:
+            if name not in _LOAD_ARRAYS:
+                self.arrays[name].from_numpy(src.arrays[name].to_numpy())
+        self._started = True      # src's velocities are already the half-step ones of the central difference
+        self.energy0 = None
+        self.energies()
 
     def _start(self):
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""

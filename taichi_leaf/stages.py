@@ -13,7 +13,7 @@ Supports (all stages, so a later stage can start from the state an earlier one l
 Preload closes the centre gaps (``spring.centre_gaps``): 'clamp_top' moves down by ``split`` of the
 total gap and 'clamp_bottom' up by the rest over a smooth ramp, then both hold and ``solver.relax``
 finds the quasi-static equilibrium. The stand test and the static rate start a new State from the
-preloaded one (``transfer_state``: positions, velocities, contact and friction state) whose clamp
+preloaded one (``State.continue_from``: positions, velocities, contact and friction state) whose clamp
 curves start at the preload closure and add the stand motion: deflection = upward clamp motion (the
 axle pushing the spring towards flat), force = net upward force of the clamp on the spring.
 """
@@ -29,13 +29,9 @@ from . import io as io_mod
 from . import loads as L
 from .config import Solver
 from .contact import ContactPair, Friction
-from .solver import State, StatePack, relax, run
+from .solver import State, relax, run
 from .spring import build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate, spring_mass, surface_height
 
-# Load, curve and contact-pair parameter (friction, penalty) arrays of a State: built for each stage from
-# its own loads and pairs, never transferred.
-_LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par"}
 
 
 @dataclass
@@ -257,26 +253,13 @@ def preload(spring, friction=None, split=0.5, t_ramp=None, solver=None, damping_
     return Preloaded(st, report, spring, friction, top, bottom, ckw, solver, plates)
 
 
-def transfer_state(dst, src):
-    """Copy the nodal, element and contact state of ``src`` into ``dst`` (same mesh and contact pairs,
-    other loads): the later stage goes on from where the earlier one stopped, stick forces included.
-    Energy sums are copied too; ``dst``'s balance is referred to its first energy sample."""
-    for name in StatePack.members:
-        if name in _LOAD_ARRAYS:
-            continue
-        dst.arrays[name].from_numpy(src.arrays[name].to_numpy())
-    dst._started = True       # src's velocities are already the half-step ones of the central difference
-    dst.energy0 = None
-    dst.energies()
-
-
 def _continue(pre, top_motion, friction=None, solver=None):
     """A State that goes on from ``pre``: clamp curves = preload closure + top_motion (same for both)."""
     friction = pre.friction if friction is None else friction
     st = State(pre.state.mesh, pre.spring.material, _supports() + _clamp_loads(pre.plates, None, top_motion),
                solver or pre.solver,
                contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
-    transfer_state(st, pre.state)
+    st.continue_from(pre.state)
     return st
 
 
