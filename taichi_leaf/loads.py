@@ -88,13 +88,8 @@ class Displacement:
 
 
 @dataclass(frozen=True)
-class Velocity:
+class Velocity(Displacement):
     """Prescribed velocity v_c(t) = scale * curve(t) on ``components`` of ``nodes``."""
-
-    nodes: str
-    components: str
-    curve: Curve
-    scale: float = 1.0
 
 
 @dataclass(frozen=True)
