@@ -230,6 +230,13 @@ def line_of(text, needle, occurrence=1):
     ("width = 0.04", "widht = 0.04", 2, ["leaf 2", "widht", "unknown key"]),
     ("length = 0.06", "lenght = 0.06", 1, ["[clamp]", "lenght", "unknown key"]),
     ("length = 0.5", "length = 0.05", 1, ["leaf 1", "length", "exceed the clamp length"]),
+    # non-positive sizes, a clamp longer than the shortest (lowest) leaf, a typo in [spring]
+    ("length = 0.06", "length = 0.0", 1, ["[clamp]", "length", "must be > 0"]),
+    ("width = 0.04", "width = 0", 1, ["leaf 1", "width", "must be > 0"]),
+    ("length = 0.5", "length = -0.5", 1, ["leaf 1", "length", "must be > 0"]),
+    ("free_radius = 1.5", "free_radius = 0", 1, ["leaf 1", "free_radius", "must be > 0"]),
+    ("length = 0.3", "length = 0.05", 1, ["leaf 2", "length", "exceed the clamp length 0.06"]),
+    ('name = "t"', 'nmae = "t"', 1, ["[spring]", "nmae", "unknown key"]),
 ])
 def test_toml_errors_name_file_line_leaf_and_parameter(tmp_path, old, new, occurrence, expect):
     parts = GOOD.split(old)
@@ -240,6 +247,25 @@ def test_toml_errors_name_file_line_leaf_and_parameter(tmp_path, old, new, occur
     msg = str(err.value)
     assert str(path) in msg and all(e in msg for e in expect), msg
     assert f"line {line_of(text, new.splitlines()[-1])}:" in msg, msg
+
+
+@pytest.mark.parametrize("table, expect", [
+    ("[mesh]\nelement_lenght = 0.02", ["[mesh]", "element_lenght", "unknown key"]),
+    ("[mesh]\nelement_length = 0.0", ["[mesh]", "element_length", "must be > 0"]),
+    ("[mesh]\nacross_width = -3", ["[mesh]", "across_width", "integer >= 1"]),
+    ("[material]\nYoung = 2e11", ["[material]", "Young", "unknown key"]),
+    ("[material]\nE = -2e11", ["[material]", "E", "must be > 0"]),
+    ("[material]\nrho = 0", ["[material]", "rho", "must be > 0"]),
+    ('[eyes]\nmodle = "end_face"', ["[eyes]", "modle", "unknown key"]),
+])
+def test_toml_errors_in_optional_tables_name_file_line_and_key(tmp_path, table, expect):
+    text = GOOD + "\n" + table + "\n"
+    path = write(tmp_path, text)
+    with pytest.raises(ValueError) as err:
+        sp.load_spring(path)
+    msg = str(err.value)
+    assert str(path) in msg and all(e in msg for e in expect), msg
+    assert f"line {len(text.splitlines())}:" in msg, msg
 
 
 def test_toml_missing_and_unknown_tables_and_syntax(tmp_path):
