@@ -137,6 +137,7 @@ class Spring:
     element_length: float = 0.025   # target element length along the leaves, m
     n_thickness: int = 2            # elements through each leaf's thickness
     n_width: int = 3                # elements across the width
+    clearance: float = 0.0          # m, each lower leaf's free arc height reduced by this (see free_leaves)
 
     def __post_init__(self):
         object.__setattr__(self, "leaves", tuple(self.leaves))
@@ -158,6 +159,13 @@ class Spring:
             if k > 1 and leaf.length > self.leaves[k - 2].length:
                 raise SpringError("leaf", "length", f"{leaf.length!r} m is longer than leaf {k - 1} above it "
                                   f"({self.leaves[k - 2].length!r} m)", k)
+        c = _number("spring", "clearance", self.clearance, "m")
+        if c < 0:
+            raise SpringError("spring", "clearance", f"{c!r} must be >= 0 m")
+        for k, leaf in enumerate(self.leaves[1:], 2):
+            if c > leaf.arc_height:
+                raise SpringError("spring", "clearance", f"{c!r} m exceeds the free arc height of leaf {k} "
+                                  f"({leaf.arc_height:.4g} m): the leaf would need a reverse camber")
 
     @property
     def span(self):
@@ -167,7 +175,7 @@ class Spring:
 
 # --- TOML -------------------------------------------------------------------------------------------
 
-_KEYS = {"spring": ({"name", "notes"}, set()),
+_KEYS = {"spring": ({"name", "notes", "clearance"}, set()),
          "material": ({"E", "nu", "rho"}, set()),
          "clamp": (set(), {"length"}),
          "eyes": ({"model"}, set()),
@@ -241,7 +249,7 @@ def spring_from_dict(data, name="spring"):
         raise SpringError("material", str(e).split("=", 1)[0].replace("Material.", ""), str(e)) from None
     given = {"name": head.get("name", name), "notes": head.get("notes"), "eye_model": data.get("eyes", {}).get("model"),
              "element_length": msh.get("element_length"), "n_thickness": msh.get("through_thickness"),
-             "n_width": msh.get("across_width")}
+             "n_width": msh.get("across_width"), "clearance": head.get("clearance")}
     return Spring(leaves=tuple(_leaf_from_table(d, k) for k, d in enumerate(leaves, 1)),
                   clamp_length=data["clamp"]["length"], material=material,
                   **{key: value for key, value in given.items() if value is not None})
@@ -291,15 +299,30 @@ def _end_x(leaf, zeta):
     return float(arc_points(leaf, 0.0, np.array([leaf.length / 2]), np.zeros(1), np.array([zeta]))[0, 0])
 
 
+def free_leaves(spring):
+    """The leaves as meshed: with ``spring.clearance`` c > 0 every lower leaf's free arc height is reduced
+    by c (its tips lowered by c relative to its centre, the length kept). Stacked, a lower leaf then
+    touches the leaf above c closer to the centre; once c exceeds the free centre gap (the nip) the
+    clamped leaves touch only in the clamp and their tips stay apart until the spring is loaded."""
+    if spring.clearance == 0:
+        return spring.leaves
+    return spring.leaves[:1] + tuple(
+        Leaf(leaf.length, leaf.thickness, leaf.width, radius_from_arc_height(leaf.arc_height - spring.clearance,
+                                                                              leaf.length))
+        for leaf in spring.leaves[1:])
+
+
 def stack_heights(spring):
     """Mid-surface height at x = 0 of each free leaf, stacked as described in the module docstring.
 
     The gap between a leaf's top and the leaf above's bottom is monotonic in |x| (two circular arcs),
     so its minimum lies at the centre or at the end of the shorter extent: the leaf is placed there.
+    The leaves are those of ``free_leaves`` (clearance applied).
     """
-    top = spring.leaves[0]
+    leaves = free_leaves(spring)
+    top = leaves[0]
     heights = [-top.thickness / 2]
-    for above, leaf in zip(spring.leaves, spring.leaves[1:]):
+    for above, leaf in zip(leaves, leaves[1:]):
         x_end = min(_end_x(leaf, leaf.thickness / 2), _end_x(above, -above.thickness / 2))
         heights.append(float(min(surface_height(above, heights[-1], -above.thickness / 2, x)
                            - surface_height(leaf, 0.0, leaf.thickness / 2, x) for x in (0.0, x_end))))
@@ -330,7 +353,7 @@ def build_mesh(spring):
     nz, ny, n = spring.n_thickness, spring.n_width, len(spring.leaves)
     points, hexes, leaf_id, node_sets, face_sets = [], [], [], {}, {}
     offset = 0
-    for k, (leaf, zc) in enumerate(zip(spring.leaves, stack_heights(spring)), 1):
+    for k, (leaf, zc) in enumerate(zip(free_leaves(spring), stack_heights(spring)), 1):
         s, (c0, c1) = along_nodes(leaf, spring)
         na = len(s) - 1
         # A box on the integer grid of node indices, mapped onto the arc: connectivity and outward faces

@@ -152,6 +152,35 @@ def test_flatter_lower_leaf_touches_at_the_centre():
     assert np.ptp(p[:, 2]) == pytest.approx(0.012)                   # the flat leaf is flat
 
 
+def test_clearance_lowers_the_lower_leaf_tips():
+    """clearance c: leaf 2's arc height drops by c, so the free centre gap (nip) g0 becomes g0 - c; for
+    c > g0 the leaves touch at the centre and the tips are ~c - g0 apart (2 % of c: the lowered arc
+    also moves the tips along x a little)."""
+    s = sp.load_spring(MESHES / "stand_small.toml")
+    g0 = sp.centre_gaps(s)[0]
+    for c in (0.5 * g0, 1.5 * g0):
+        t = sp.spring_from_dict({"spring": {"clearance": c}, "clamp": {"length": s.clamp_length},
+                                 "mesh": {"element_length": s.element_length, "through_thickness": 2,
+                                          "across_width": 1},
+                                 "leaf": [{"length": l.length, "thickness": l.thickness, "width": l.width,
+                                           "free_radius": l.free_radius} for l in s.leaves]})
+        upper, lower = sp.free_leaves(t)
+        assert upper == s.leaves[0] and lower.length == s.leaves[1].length
+        assert lower.arc_height == pytest.approx(s.leaves[1].arc_height - c, rel=1e-9)
+        assert sp.centre_gaps(t)[0] == pytest.approx(max(g0 - c, 0.0), abs=0.01 * c)
+        m = sp.build_mesh(t)
+        p2 = m.points[m.face_set("leaf_2_top").ravel()]
+        tip = p2[np.argmax(p2[:, 0])]                       # a mesh node on leaf 2's top arc, at its end
+        z_above = sp.surface_height(upper, sp.stack_heights(t)[0], -upper.thickness / 2, tip[0])
+        assert z_above - tip[2] == pytest.approx(max(c - g0, 0.0), abs=0.02 * c)
+    with pytest.raises(sp.SpringError, match="clearance.*reverse camber"):
+        sp.spring_from_dict({"spring": {"clearance": 0.01}, "clamp": {"length": 0.04},
+                             "leaf": [leaf_dict(0.3, 1.0), leaf_dict(0.18, 0.75)]})
+    with pytest.raises(sp.SpringError, match="clearance"):
+        sp.spring_from_dict({"spring": {"clearance": -1e-3}, "clamp": {"length": 0.04},
+                             "leaf": [leaf_dict(0.3, 1.0), leaf_dict(0.18, 0.75)]})
+
+
 def test_arc_height_radius_round_trip():
     for length, radius in ((1.6, 5.5), (0.2, 0.2), (0.5, 100.0), (1.0, 1.0 / (2 * sp.MAX_HALF_ANGLE))):
         h = sp.arc_height(radius, length)
