@@ -109,15 +109,53 @@ class Gravity:
     curve: Curve = None
 
 
-FREE, DISPLACEMENT, VELOCITY = 0, 1, 2
+@dataclass(frozen=True)
+class RigidBody:
+    """A point mass moving along ``component`` that carries the nodes of the sets ``nodes`` with it in that
+    component (a rigid link: the spring clamp on the axle, the eyes on the body). The body's own mass
+    feels Gravity; ``force`` (N) times ``curve`` (t) acts on it too. Its inertia is its own mass plus
+    that of its linked nodes."""
+
+    name: str
+    mass: float = 0.0
+    nodes: tuple = ()
+    component: str = "z"
+    force: float = 0.0
+    curve: Curve = None
+
+
+@dataclass(frozen=True)
+class SpringDamper:
+    """Linear spring + dashpot from end ``a`` to end ``b`` (RigidBody names, 'ground' or 'road'), along
+    the bodies' component: compression force P = preload - k (u_b - u_a) - c (v_b - v_a), +P on b and
+    -P on a (u: displacement from the State's start). A tyre is road -> axle with preload = the weight
+    it carries."""
+
+    a: str
+    b: str
+    k: float = 0.0
+    c: float = 0.0
+    preload: float = 0.0
+
+
+@dataclass(frozen=True)
+class RoadInput:
+    """Displacement history (m, from the State's start) of the 'road' end of SpringDampers."""
+
+    curve: Curve
+
+
+FREE, DISPLACEMENT, VELOCITY, LINKED = 0, 1, 2, 3
+GROUND, ROAD = -1, -2
 
 
 def compile_loads(mesh, loads):
     """Turn BC/load objects into per-node arrays for the kernels.
 
     Returns dict with bc_kind, bc_curve, bc_scale, load_curve, load_scale (n, 3), gravity (3,),
-    gravity_curve, and the list of Curves. A node component given two different conditions, or a
-    force and a prescribed motion with different curves on one node component, is an error.
+    gravity_curve, the rigid-body arrays (``_compile_bodies``) and the list of Curves. A node component
+    given two different conditions, or a force and a prescribed motion with different curves on one node
+    component, is an error. A LINKED component stores its body's index in bc_curve.
     """
     n = mesh.n_nodes
     bc_kind = np.zeros((n, 3), np.int32)
@@ -135,8 +173,11 @@ def compile_loads(mesh, loads):
             curves.append(curve)
         return curves.index(curve)
 
+    bodies = [b for b in loads if isinstance(b, RigidBody)]
     for k, item in enumerate(loads):
         where = f"loads[{k}] ({type(item).__name__})"
+        if isinstance(item, (RigidBody, SpringDamper, RoadInput)):
+            continue
         if isinstance(item, Gravity):
             g = np.asarray(item.g, float)
             if g.shape != (3,) or not np.isfinite(g).all():
@@ -171,5 +212,69 @@ def compile_loads(mesh, loads):
                                      f"{owner[(i, c)]}")
                 owner[(i, c)] = where
             bc_kind[ids, c], bc_curve[ids, c], bc_scale[ids, c] = kind, cid, scale
-    return dict(bc_kind=bc_kind, bc_curve=bc_curve, bc_scale=bc_scale, load_curve=load_curve,
+    spec = dict(bc_kind=bc_kind, bc_curve=bc_curve, bc_scale=bc_scale, load_curve=load_curve,
                 load_scale=load_scale, gravity=gravity, gravity_curve=gravity_curve, curves=curves)
+    spec.update(_compile_bodies(mesh, loads, bodies, owner, spec, curve_id))
+    return spec
+
+
+def _compile_bodies(mesh, loads, bodies, owner, spec, curve_id):
+    """Arrays of the rigid bodies, their links and spring-dampers (one dummy entry each when there are
+    none: kernels need non-empty arrays). rb_par = (own mass, force, component), rb_curve = force
+    curve; link_node / link_body; sd_ends (a, b: body index, GROUND or ROAD), sd_par = (k, c, preload)."""
+    names = [b.name for b in bodies]
+    if len(set(names)) != len(names) or {"ground", "road"} & set(names):
+        raise ValueError(f"RigidBody names {names!r} must be unique and not 'ground' or 'road'")
+    rb_par, rb_curve, link_node, link_body = [], [], [], []
+    for j, b in enumerate(bodies):
+        where = f"RigidBody {b.name!r}"
+        for name in ("mass", "force"):
+            if not np.isfinite(getattr(b, name)):
+                raise ValueError(f"{where}: {name}={getattr(b, name)!r} must be finite")
+        if b.mass < 0:
+            raise ValueError(f"{where}: mass={b.mass!r} must be >= 0 kg")
+        if len(b.component) != 1:
+            raise ValueError(f"{where}: component={b.component!r} must be one of 'x', 'y', 'z'")
+        (c,) = _components(b.component, where)
+        rb_par.append((b.mass, b.force, c))
+        rb_curve.append(curve_id(b.curve))
+        for set_name in (b.nodes,) if isinstance(b.nodes, str) else b.nodes:
+            try:
+                ids = np.asarray(mesh.node_set(set_name))
+            except KeyError as err:
+                raise ValueError(f"{where}: {err.args[0]}") from None
+            for i in ids:
+                if (i, c) in owner:
+                    raise ValueError(f"{where}: node {i} component {'xyz'[c]} is already constrained by "
+                                     f"{owner[(i, c)]}")
+                owner[(i, c)] = where
+            spec["bc_kind"][ids, c], spec["bc_curve"][ids, c] = LINKED, j
+            link_node += list(ids)
+            link_body += [j] * len(ids)
+        if b.mass == 0 and j not in link_body:
+            raise ValueError(f"{where}: a body without mass needs linked nodes")
+    ends = {"ground": GROUND, "road": ROAD, **{n: j for j, n in enumerate(names)}}
+    sd_ends, sd_par = [], []
+    for item in loads:
+        if isinstance(item, SpringDamper):
+            where = f"SpringDamper {item.a!r} -> {item.b!r}"
+            for end in (item.a, item.b):
+                if end not in ends:
+                    raise ValueError(f"{where}: unknown end {end!r}; bodies: {names}, or 'ground', 'road'")
+            for name in ("k", "c"):
+                if not (np.isfinite(getattr(item, name)) and getattr(item, name) >= 0):
+                    raise ValueError(f"{where}: {name}={getattr(item, name)!r} must be finite and >= 0")
+            if not np.isfinite(item.preload):
+                raise ValueError(f"{where}: preload={item.preload!r} must be finite (N)")
+            sd_ends.append((ends[item.a], ends[item.b]))
+            sd_par.append((item.k, item.c, item.preload))
+    roads = [item for item in loads if isinstance(item, RoadInput)]
+    if len(roads) > 1:
+        raise ValueError("give at most one RoadInput")
+    road_curve = curve_id(roads[0].curve) if roads else -1
+    if road_curve < 0 and any(ROAD in e for e in sd_ends):
+        raise ValueError("a SpringDamper ends on 'road' but no RoadInput is given")
+    return dict(rb_par=np.array(rb_par or [(0.0, 0.0, 2)], float), rb_curve=np.array(rb_curve or [-1], np.int32),
+                link_node=np.array(link_node or [0], np.int32), link_body=np.array(link_body or [-1], np.int32),
+                sd_ends=np.array(sd_ends or [(GROUND, GROUND)], np.int32), sd_par=np.array(sd_par or [(0.0, 0.0, 0.0)]),
+                road_curve=road_curve, body_names=names)

@@ -23,7 +23,7 @@ from .config import Material, Solver
 from .contact import cell_id, cell_of, contact_energy, contact_force, contact_gap, search_slave, segment_centroid
 from .mesh import check_mesh
 
-N_SUMS = 13                  # energy and residual reductions, see _sample
+N_SUMS = 17                  # energy and residual reductions, see _sample
 FUSED_MAX_ELEMENTS = 20000
 DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
 
@@ -87,7 +87,7 @@ def _csr_incidence(hexes, n_nodes):
 
 
 def _numpy_dtype(dtype):
-    return np.int32 if dtype == ti.i32 else np.float64
+    return np.int32 if getattr(dtype, "dtype", dtype) == ti.i32 else np.float64
 
 
 class StatePack:
@@ -101,7 +101,7 @@ class StatePack:
     members = dict(
         conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
-        lam_mu=(ti.types.vector(2, ti.f64), 1), w_int=(ti.f64, 1), w_hg=(ti.f64, 1),
+        lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(ti.types.vector(2, ti.f64), 1),
         sigma=(ti.types.matrix(3, 3, ti.f64), 1), inc_ptr=(ti.i32, 1), inc=(ti.i32, 1),
         X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
@@ -112,9 +112,13 @@ class StatePack:
         sl_node=(ti.i32, 1), sl_target=(ti.i32, 1), sl_pair=(ti.i32, 1), sl_area=(ti.f64, 1),
         pair_par=(ti.types.vector(5, ti.f64), 1), sl_seg=(ti.i32, 1), sl_xi=(ti.types.vector(2, ti.f64), 1),
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1), sl_wfric=(ti.f64, 1),
-        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1))
+        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
+        # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
+        # (few members: x64 kernels take at most 64 argument elements)
+        rb_par=(ti.types.vector(5, ti.f64), 1), rb=(vec3, 1), link=(ti.types.vector(2, ti.i32), 1),
+        sd=(ti.types.vector(5, ti.f64), 1))
     scalars = dict(gravity=vec3, gravity_curve=ti.i32, grid_origin=vec3, grid_cell=ti.f64, grid_dims=ivec3,
-                   search_radius=ti.f64)
+                   search_radius=ti.f64, road_curve=ti.i32)
     type = ti.types.argpack(**scalars, **{k: ti.types.ndarray(dtype=d, ndim=n) for k, (d, n) in members.items()})
 
     @classmethod
@@ -124,10 +128,10 @@ class StatePack:
 
 
 Pack = StatePack.type
-# Load, curve and contact-pair parameter (friction, penalty) arrays: built for each State from its own
-# loads and pairs, never taken over by continue_from.
+# Load, curve, contact-pair parameter (friction, penalty) and rigid-body arrays: built for each State from
+# its own loads and pairs, never taken over by continue_from (rigid bodies start at rest where they are).
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par"}
+                "pair_par", "rb_par", "rb", "link", "sd"}
 
 
 class State:
@@ -172,14 +176,25 @@ class State:
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
-            w_int=np.zeros(ne), w_hg=np.zeros(ne), sigma=np.zeros((ne, 3, 3)),
+            w_el=np.zeros((ne, 2)), sigma=np.zeros((ne, 3, 3)),
             inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
             # per-element force buffer, used by the gather assembly only
             fe=np.zeros((ne, 8, 3) if not self.scatter else (1, 8, 3)),
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
             w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
-            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1), sums=np.zeros(N_SUMS))
+            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1),
+            sums=np.zeros(N_SUMS + 3))   # + rigid-body work accumulators (see bodies_step)
+        nb = len(spec["rb_par"])
+        linked = spec["link_body"] >= 0
+        m_tot = spec["rb_par"][:, 0] + np.bincount(spec["link_body"][linked], node_mass[spec["link_node"][linked]],
+                                                   minlength=nb)
+        self.body_names = spec["body_names"]
+        # rb_par = (own mass, force, component, force curve, inertia); rb = (u, v, force); link = (node,
+        # body); sd = (end a, end b, k, c, preload)
+        data.update(rb_par=np.column_stack([spec["rb_par"], spec["rb_curve"], np.where(m_tot > 0, m_tot, 1.0)]),
+                    rb=np.zeros((nb, 3)), link=np.column_stack([spec["link_node"], spec["link_body"]]),
+                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]))
         self.contact = list(contact)
         cdata = contact_mod.compile_contact(mesh, self.contact, material, geo["vol"]) or contact_mod.empty_contact()
         self.contact_data = cdata
@@ -200,7 +215,7 @@ class State:
         self.pack = StatePack.make(self.arrays, gravity=spec["gravity"], gravity_curve=int(spec["gravity_curve"]),
                                    grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
                                    grid_dims=[int(d) for d in cdata["grid_dims"]],
-                                   search_radius=float(cdata["search_radius"]))
+                                   search_radius=float(cdata["search_radius"]), road_curve=int(spec["road_curve"]))
         self.resolve_penetration = resolve_penetration
         self.penetration_tol = penetration_tol
         self.time = 0.0
@@ -307,6 +322,13 @@ class State:
         r["friction_J_pair"] = [float(r["friction_J"][r["pair"] == p].sum()) for p in range(len(self.contact))]
         return r
 
+    def bodies(self):
+        """Per RigidBody name: displacement u (m, from this State's start), half-step velocity v (m/s) and
+        acceleration a (m/s^2, total force / inertia at the last step)."""
+        u, v, f = self.rb.to_numpy().T
+        a = f / self.rb_par.to_numpy()[:, 4]
+        return {n: dict(u=float(u[j]), v=float(v[j]), a=float(a[j])) for j, n in enumerate(self.body_names)}
+
     def contact_pressure(self):
         """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
         return self.contact_results()["pressure"] if self.contact else np.zeros(self.n_nodes)
@@ -331,19 +353,21 @@ class State:
     def element_results(self):
         """Per element: (strain energy of the constant part, hourglass energy, Cauchy stress (3, 3))."""
         _eval_elements(self.pack, self.scatter)
-        return self.w_int.to_numpy(), self.w_hg.to_numpy(), self.sigma.to_numpy()
+        w = self.w_el.to_numpy()
+        return w[:, 0], w[:, 1], self.sigma.to_numpy()
 
     def energies(self):
         """Energy terms at the current time (J) and the balance error, as a dict."""
         self._start()
         _sample(self.pack, self.scatter, self.time, self.dt, self.solver.damping_alpha)
         s = self.sums.to_numpy()
-        e = dict(time_s=self.time, step=self.step, kinetic_J=s[0], internal_J=s[1], hourglass_J=s[2],
-                 contact_J=s[8], friction_J=s[9], damping_J=s[5] + s[10], external_work_J=s[3] + s[4])
+        e = dict(time_s=self.time, step=self.step, kinetic_J=s[0] + s[13], internal_J=s[1], hourglass_J=s[2],
+                 contact_J=s[8], friction_J=s[9], damping_J=s[5] + s[10] + s[15], vehicle_spring_J=s[14],
+                 external_work_J=s[3] + s[4] + s[16])
         total = sum(e[k] for k in ("kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
-                                   "damping_J"))
-        if self.energy0 is None:
-            self.energy0 = total
+                                   "damping_J", "vehicle_spring_J"))
+        if self.energy0 is None:   # (work done before, e.g. by an earlier stage's loads, is not this State's)
+            self.energy0 = total - e["external_work_J"]
         e["balance_error_J"] = total - self.energy0 - e["external_work_J"]
         return e
 
@@ -356,12 +380,15 @@ class State:
         self._start()
         every = self.solver.contact_search_every
         if self.loop == "fused":
-            _run_fused(self.pack, self.scatter, n_steps, self.time, self.dt, alpha, self.step, every)
+            _run_fused(self.pack, self.scatter, ti.Vector([n_steps, self.step, every]),
+                       ti.Vector([self.time, self.dt, alpha]))
         else:
             for k in range(n_steps):
                 if self.contact and (self.step + k) % every == 0:
                     _search_parallel(self.pack, self.scatter)
                 _forces_parallel(self.pack, self.scatter, self.dt, 1)
+                if self.body_names:
+                    _bodies_parallel(self.pack, self.scatter, self.time + k * self.dt, self.dt, alpha)
                 _update_parallel(self.pack, self.scatter, self.time + k * self.dt, self.dt, alpha)
         self.step += n_steps
         self.time += n_steps * self.dt
@@ -376,7 +403,7 @@ class State:
 
 
 ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
-                  "damping_J", "external_work_J", "balance_error_J")
+                  "damping_J", "vehicle_spring_J", "external_work_J", "balance_error_J")
 
 
 def result_fields(st):
@@ -545,15 +572,96 @@ def curve_value(st: ti.template(), cid, t):
 
 
 @ti.func
-def node_force(st: ti.template(), scatter: ti.template(), i):
-    """Assembled internal + contact force of node i; clears the scatter buffer st.f for the next step."""
+def gathered_force(st: ti.template(), scatter: ti.template(), i):
+    """Assembled internal + contact force of node i (scatter buffer plus gathered element forces)."""
     fi = st.f[i]
-    st.f[i] = ti.Vector.zero(ti.f64, 3)
     if ti.static(not scatter):
         for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
             j = st.inc[k]
             fi += st.fe[j // 8, j % 8]
     return fi
+
+
+@ti.func
+def node_force(st: ti.template(), scatter: ti.template(), i):
+    """gathered_force of node i; clears the scatter buffer st.f for the next step."""
+    fi = gathered_force(st, scatter, i)
+    st.f[i] = ti.Vector.zero(ti.f64, 3)
+    return fi
+
+
+@ti.func
+def component(vec, c):
+    """vec[c] for a run-time component index c."""
+    out = 0.0
+    for d in ti.static(range(3)):
+        if d == c:
+            out = vec[d]
+    return out
+
+
+@ti.func
+def body_own_force(st: ti.template(), b, t):
+    """Gravity on body b's own mass plus its force curve (N, along its component)."""
+    par = st.rb_par[b]
+    g = component(st.gravity, ti.cast(par[2], ti.i32)) * curve_value(st, st.gravity_curve, t)
+    return par[0] * g + par[1] * curve_value(st, ti.cast(par[3], ti.i32), t)
+
+
+@ti.func
+def end_motion(st: ti.template(), end, t, dt):
+    """(u, v) of a spring-damper end: a body (half-step v), the road (v over the last step) or ground."""
+    u, v = 0.0, 0.0
+    if end >= 0:
+        u, v = st.rb[end][0], st.rb[end][1]
+    elif end == -2 and st.road_curve >= 0:
+        u = curve_value(st, st.road_curve, t)
+        v = (u - curve_value(st, st.road_curve, t - dt)) / dt
+    return u, v
+
+
+@ti.func
+def spring_damper(st: ti.template(), s, t, dt):
+    """(P, v_a, v_b, end a, end b) of spring-damper s: compression P = preload - k (u_b - u_a) - c (v_b - v_a)."""
+    sd = st.sd[s]
+    a, b = ti.cast(sd[0], ti.i32), ti.cast(sd[1], ti.i32)
+    ua, va = end_motion(st, a, t, dt)
+    ub, vb = end_motion(st, b, t, dt)
+    return sd[4] - sd[2] * (ub - ua) - sd[3] * (vb - va), va, vb, a, b, ub - ua
+
+
+@ti.func
+def bodies_step(st: ti.template(), scatter: ti.template(), t, dt, alpha):
+    """Rigid bodies from t to t + dt: forces of their linked nodes, own forces and spring-dampers, then
+    the central-difference update (the linked nodes take the new velocity in node_update). Work, in
+    sums[N_SUMS:]: spring-damper and body damping dissipation, road input, own forces."""
+    for b in range(st.rb.shape[0]):
+        st.rb[b][2] = body_own_force(st, b, t)
+    for k in range(st.link.shape[0]):
+        i, b = st.link[k][0], st.link[k][1]
+        if b >= 0:
+            f = external_force(st, i, t) - gathered_force(st, scatter, i)
+            st.rb[b][2] += component(f, ti.cast(st.rb_par[b][2], ti.i32))
+    for s in range(st.sd.shape[0]):
+        P, va, vb, a, b, _ = spring_damper(st, s, t, dt)
+        if b >= 0:
+            st.rb[b][2] += P
+        if a >= 0:
+            st.rb[a][2] -= P
+        st.sums[N_SUMS + 0] += st.sd[s][3] * (vb - va) ** 2 * dt
+        if a == -2:
+            st.sums[N_SUMS + 1] += P * va * dt
+        if b == -2:
+            st.sums[N_SUMS + 1] -= P * vb * dt
+    h = 0.5 * alpha * dt
+    for b in range(st.rb.shape[0]):
+        vo = st.rb[b][1]
+        vn = ((1.0 - h) * vo + dt * st.rb[b][2] / st.rb_par[b][4]) / (1.0 + h)
+        vbar = 0.5 * (vo + vn)
+        st.sums[N_SUMS + 0] += alpha * st.rb_par[b][0] * vbar * vbar * dt
+        st.sums[N_SUMS + 2] += body_own_force(st, b, t) * vbar * dt
+        st.rb[b][1] = vn
+        st.rb[b][0] += dt * vn
 
 
 @ti.func
@@ -582,12 +690,15 @@ def node_update(st: ti.template(), scatter: ti.template(), i, t, dt, alpha):
         elif kind == 1:
             xn = st.X[i][c] + st.bc_scale[i][c] * curve_value(st, st.bc_curve[i][c], t + dt)
             vn = (xn - st.x[i][c]) / dt
-        else:
+        elif kind == 2:
             vn = st.bc_scale[i][c] * curve_value(st, st.bc_curve[i][c], t + 0.5 * dt)
+        else:           # linked to a rigid body, already advanced by bodies_step
+            vn = st.rb[st.bc_curve[i][c]][1]
         vbar = 0.5 * (vo + vn)
         w[0] += fext[c] * vbar * dt
         w[2] += alpha * mi * vbar * vbar * dt
-        if kind != 0:   # work of the reaction that enforces the prescribed motion
+        if kind == 1 or kind == 2:   # work of the reaction that enforces the prescribed motion
+            # (a link's reaction is internal to the node + body system: the body's balance holds it)
             w[1] += (mi * (vn - vo) / dt + fint[c] - fext[c] + alpha * mi * vbar) * vbar * dt
         st.v[i][c] = vn
         st.x[i][c] += dt * vn
@@ -621,8 +732,11 @@ def contact_search(st: ti.template()):
 
 
 @ti.kernel
-def _run_fused(st: Pack, scatter: ti.template(), n_steps: ti.i32, t0: ti.f64, dt: ti.f64, alpha: ti.f64,
-               step0: ti.i32, search_every: ti.i32):
+def _run_fused(st: Pack, scatter: ti.template(), counts: ti.types.vector(3, ti.i32), times: ti.types.vector(3, ti.f64)):
+    """n_steps, step0, search_every = counts; t0, dt, alpha = times (vectors: x64 kernels take <= 64
+    argument elements and the pack has most of them)."""
+    n_steps, step0, search_every = counts[0], counts[1], counts[2]
+    t0, dt, alpha = times[0], times[1], times[2]
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
@@ -632,6 +746,7 @@ def _run_fused(st: Pack, scatter: ti.template(), n_steps: ti.i32, t0: ti.f64, dt
             contact_search(st)
         for k in range(st.sl_node.shape[0]):
             contact_force(st, k, dt, 1)
+        bodies_step(st, scatter, t, dt, alpha)
         for i in range(st.x.shape[0]):
             node_update(st, scatter, i, t, dt, alpha)
 
@@ -653,6 +768,11 @@ def _contact_gaps(st: Pack, scatter: ti.template()):
 @ti.kernel
 def _search_parallel(st: Pack, scatter: ti.template()):
     contact_search(st)
+
+
+@ti.kernel
+def _bodies_parallel(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+    bodies_step(st, scatter, t, dt, alpha)
 
 
 @ti.kernel
@@ -690,14 +810,15 @@ def _half_step_back(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64):
 def _eval_elements(st: Pack, scatter: ti.template()):
     for e in range(st.conn.shape[0]):
         wi, wh, sig = hex8.element_energy(st, e)
-        st.w_int[e], st.w_hg[e], st.sigma[e] = wi, wh, sig
+        st.w_el[e], st.sigma[e] = ti.Vector([wi, wh]), sig
 
 
 @ti.kernel
 def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
     """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u, W_contact (stored),
-    W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2] at time t."""
-    for k in range(st.sums.shape[0]):
+    W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2, rigid-body
+    kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]."""
+    for k in range(N_SUMS):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
         hex8.element_force(st, e, scatter)
@@ -728,3 +849,11 @@ def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f
         u = st.x[i] - st.X[i]
         st.sums[6] += u.dot(fint)
         st.sums[7] += mi * u.dot(u)
+    for b in range(st.rb.shape[0]):
+        st.sums[13] += 0.5 * st.rb_par[b][0] * st.rb[b][1] ** 2
+        st.sums[11] += st.rb[b][2] ** 2      # a body's net force (last step) is out of balance too
+    for s in range(st.sd.shape[0]):
+        _, _, _, _, _, d = spring_damper(st, s, t, dt)
+        st.sums[14] += 0.5 * st.sd[s][2] * d ** 2 - st.sd[s][4] * d
+    st.sums[15] += st.sums[N_SUMS]
+    st.sums[16] += st.sums[N_SUMS + 1] + st.sums[N_SUMS + 2]

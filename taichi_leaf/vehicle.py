@@ -1,0 +1,241 @@
+"""The paper's plane front suspension with the FE leaf spring (paper Fig. 3, Table 3).
+
+Rigid bodies (``loads.RigidBody``, vertical): the axle with wheels carries the spring's clamp stations
+(the U-bolt seats), the body carries both eye pins (the front pin and the shackle, as rollers in z: the
+centre bolt holds x, see ``stages``), the seat with the driver sits on the body through k_s, c_s; the
+damper c acts between axle and body, the tyre k_t, c_t between the road and the axle. The spring's own
+mass, its modes, contact and friction come from the FE model: no mass split is assumed.
+
+Stages: 1 ``stages.preload`` (the clamp closes the centre gaps), 2 ``static_load`` (gravity and the
+vehicle's weight, body held: the static equilibrium), 3 ``road_run`` (the body released onto the spring,
+the road under the tyre). Stage 3 starts in equilibrium: the tyre's preload is the total weight, the
+seat spring's the seat's weight, and the eye reactions of stage 2 equal the weight of body and seat.
+"""
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+from . import loads as L
+from .comfort import comfort_metrics
+from .config import Solver
+from .io import CSVAppender, nodal_average, von_mises
+from .linear_model import GRAVITY, Vehicle
+from .solver import State, relax, run
+from .stages import leaf_contacts
+
+SIGNAL_COLUMNS = ("time_s", "road_m", "z_axle", "z_body", "z_seat", "acc_axle", "acc_body", "acc_seat",
+                  "spring_force_N", "friction_J")
+
+
+def _clamp_sets(mesh):
+    return tuple(sorted(n for n in mesh.node_sets if n.startswith(("clamp_top@", "clamp_bottom@"))))
+
+
+def _bolt():
+    return [L.Fixed("bolt", "x"), L.Fixed("bolt_y", "y")]
+
+
+def spring_weight(st):
+    """Weight (N) of the FE spring as gravity sees it (the added mass of mass scaling included)."""
+    return GRAVITY * float(st.node_mass.sum())
+
+
+@dataclass
+class Loaded:
+    """Stage 2 result: the State in static equilibrium under the vehicle, its report, what stage 3 needs."""
+
+    state: State
+    report: dict
+    preloaded: object
+    vehicle: Vehicle
+    friction: object
+
+
+def static_load(pre, vehicle=Vehicle(), friction=None, t_ramp=None, tol=1e-7, force_tol=1e-5,
+                max_steps=4_000_000):
+    """Stage 2: gravity and the vehicle's weight on the preloaded spring, relaxed to static equilibrium.
+
+    The body is held (eye pins fixed in z); the axle is a massless plate on the clamp stations pushed up
+    by the tyre's static force less the axle's weight, g (m_spring + m_body + m_seat), both ramped in
+    smoothly over t_ramp (default: that of the preload). Report: static deflection (axle travel),
+    eye reaction (= the weight of body and seat at equilibrium), clamp force, residuals, the peak von
+    Mises stress and where it is (leaf, x), wall time.
+    """
+    friction = pre.friction if friction is None else friction
+    mesh = pre.state.mesh
+    t_ramp = t_ramp or pre.report["t_ramp_s"]
+    ramp = L.Curve.smooth_ramp(t_ramp)
+    w_spring = spring_weight(pre.state)
+    lift = w_spring + GRAVITY * (vehicle.body_mass + vehicle.seat_and_driver_mass)
+    loads = _bolt() + [L.Fixed("eye_front_pin", "z"), L.Fixed("eye_rear_pin", "z"),
+                       L.RigidBody("axle", 0.0, _clamp_sets(mesh), "z", force=lift, curve=ramp),
+                       L.Gravity(curve=ramp)]
+    st = State(mesh, pre.spring.material, loads, pre.solver,
+               contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
+    st.continue_from(pre.state)
+    t0 = time.perf_counter()
+    e = relax(st, tol=tol, force_tol=force_tol, max_steps=max_steps)
+    eye = float(-(st.reaction("eye_front_pin")[2] + st.reaction("eye_rear_pin")[2]))
+    report = dict(static_deflection_m=st.bodies()["axle"]["u"], eye_reaction_N=eye,
+                  body_and_seat_weight_N=GRAVITY * (vehicle.body_mass + vehicle.seat_and_driver_mass),
+                  spring_weight_N=w_spring, axle_lift_N=lift,
+                  secant_rate_N_m=eye / st.bodies()["axle"]["u"],
+                  residual_kinetic_ratio=e["residual_kinetic_ratio"],
+                  residual_force_ratio=e["residual_force_ratio"], steps=st.step, wall_s=time.perf_counter() - t0,
+                  peak_stress=peak_stress(st, pre.spring))
+    return Loaded(st, report, pre, vehicle, friction)
+
+
+def peak_stress(st, spring):
+    """Where the von Mises (H-M-H) stress is highest: value (Pa), leaf (1 = main), x (m) and x relative to
+    half the leaf's length (0 = centre), plus the peak of every leaf."""
+    _, _, sigma = st.element_results()
+    vm = von_mises(sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]])
+    leaf = np.asarray(st.mesh.cell_data["leaf_id"])
+    xc = st.mesh.points[st.mesh.hexes].mean(axis=1)[:, 0]
+    per_leaf = []
+    for k in range(1, len(spring.leaves) + 1):
+        sel = np.where(leaf == k)[0]
+        e = sel[np.argmax(vm[sel])]
+        per_leaf.append(dict(leaf=k, von_mises_Pa=float(vm[e]), x_m=float(xc[e]),
+                             x_rel=float(abs(xc[e]) / (spring.leaves[k - 1].length / 2))))
+    top = max(per_leaf, key=lambda d: d["von_mises_Pa"])
+    nodal = nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy())
+    return dict(top, per_leaf=per_leaf, nodal_max_Pa=float(nodal.max()))
+
+
+def road_curve(road, fade=0.5):
+    """The road under the tyre as a load Curve (m, from its start), faded in over ``fade`` s with a smooth
+    ramp (a step in elevation or slope would kick the axle). Returns (Curve, time_s, road_m)."""
+    time_s, _, z = road.profile()
+    if not 0 <= fade < road.duration:
+        raise ValueError(f"fade={fade!r}: must lie in [0, road duration {road.duration} s)")
+    w = np.ones_like(time_s) if fade == 0 else np.clip(time_s / fade, 0, 1)
+    w = 0.5 * (1 - np.cos(np.pi * w))
+    w[time_s >= fade] = 1.0
+    z = (z - z[0]) * w
+    return L.Curve(tuple(time_s), tuple(z)), time_s, z
+
+
+def road_loads(loaded, curve):
+    """Stage 3 loads: axle, body and seat bodies, gravity, tyre, damper, seat suspension, road."""
+    v = loaded.vehicle
+    mesh = loaded.state.mesh
+    w_total = spring_weight(loaded.state) + GRAVITY * (v.axle_mass_with_wheels + v.body_mass + v.seat_and_driver_mass)
+    return _bolt() + [
+        L.RigidBody("axle", v.axle_mass_with_wheels, _clamp_sets(mesh), "z"),
+        L.RigidBody("body", v.body_mass, ("eye_front_pin", "eye_rear_pin"), "z"),
+        L.RigidBody("seat", v.seat_and_driver_mass, (), "z"),
+        L.Gravity(),
+        L.SpringDamper("road", "axle", v.tyre_radial_stiffness_kt, v.tyre_damping_ct, preload=w_total),
+        L.SpringDamper("axle", "body", 0.0, v.suspension_damping_c),
+        L.SpringDamper("body", "seat", v.seat_stiffness_ks, v.seat_damping_cs,
+                       preload=GRAVITY * v.seat_and_driver_mass),
+        L.RoadInput(curve)]
+
+
+def _acceleration(time_s, velocity, decimate):
+    """Mean acceleration over each sample interval (difference of velocities), then ``decimate`` x
+    down-sampled with a zero-phase anti-alias filter: the spring's own modes (hundreds of Hz) must not
+    alias into the 0.5-80 Hz comfort band."""
+    a = np.diff(velocity) / np.diff(time_s)
+    t = 0.5 * (time_s[1:] + time_s[:-1])
+    if decimate > 1:
+        a = signal.decimate(a, decimate, ftype="fir", zero_phase=True)
+        t = t[::decimate][:len(a)]
+    return t, a
+
+
+def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4, fade=0.5, t_skip=None,
+             vtu_every=None, progress=True, label="road", exposure_h=8.0):
+    """Stage 3: the vehicle on the road (a ``road.Road``) from the static equilibrium of ``loaded``.
+
+    Velocities of axle, body and seat are sampled at fs * oversample; accelerations are their
+    differences, anti-alias filtered down to fs. Comfort metrics (ISO 2631-1, ``comfort_metrics``) skip
+    the first t_skip s (default: the fade-in plus 0.5 s). Writes into ``out_dir`` (if given):
+    signals.csv (SIGNAL_COLUMNS at fs), energy.csv, vtu/ (every ``vtu_every`` energy samples) and
+    report.json. Returns the report dict (with the signals under 'signals').
+    """
+    friction = loaded.friction if friction is None else friction
+    pre = loaded.preloaded
+    curve, _, _ = road_curve(road, fade)
+    t_skip = fade + 0.5 if t_skip is None else t_skip
+    if not 0 <= t_skip <= road.duration - 1.0:
+        raise ValueError(f"t_skip={t_skip!r} s leaves under 1 s of the {road.duration} s road for the metrics")
+    base = pre.solver
+    every = max(1, int(round(1.0 / (fs * oversample * loaded.state.dt))))
+    solver = Solver(dt=base.dt, dt_safety=base.dt_safety, mass_scaling_dt=base.mass_scaling_dt,
+                    damping_alpha=0.0, energy_every=every, contact_search_every=base.contact_search_every)
+    st = State(loaded.state.mesh, pre.spring.material, road_loads(loaded, curve), solver,
+               contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
+    st.continue_from(loaded.state)
+    out = Path(out_dir) if out_dir is not None else None
+    rows = []
+
+    def sample(st, e):
+        b = st.bodies()
+        rows.append((st.step, st.time, b["axle"]["u"], b["body"]["u"], b["seat"]["u"], b["axle"]["v"], b["body"]["v"],
+                     b["seat"]["v"], e["friction_J"]))
+
+    sample(st, st.energies())
+    t0 = time.perf_counter()
+    status, e = run(st, road.duration, out_dir=out, vtu_every=vtu_every, progress=progress, on_sample=sample,
+                    label=label)
+    wall = time.perf_counter() - t0
+    h = np.array(rows)
+    h = h[h[:, 0] % every == 0, 1:]   # uniform sampling: drop a shorter last chunk
+    t = h[:, 0]
+    dec = int(oversample)
+    ta, acc = zip(*(_acceleration(t, h[:, j], dec) for j in (4, 5, 6)))
+    ts = ta[0]
+    z = {name: np.interp(ts, t, h[:, j]) for name, j in (("z_axle", 1), ("z_body", 2), ("z_seat", 3))}
+    sig = dict(time_s=ts, road_m=curve(ts), **z, acc_axle=acc[0], acc_body=acc[1], acc_seat=acc[2],
+               spring_force_N=None, friction_J=np.interp(ts, t, h[:, 7]))
+    sig["spring_force_N"] = _spring_force(loaded, sig)
+    keep = ts >= t_skip
+    metrics = (comfort_metrics(ts[keep], sig["acc_axle"][keep], sig["acc_body"][keep], sig["acc_seat"][keep],
+                               exposure_h=exposure_h))
+    report = dict(status=status, simulated_s=float(st.time), wall_s=wall, real_time_factor=float(st.time / wall),
+                  dt_s=st.dt, steps=st.step, elements=st.n_elements, added_mass_kg=st.ts.added_mass,
+                  added_mass_percent=float(st.ts.added_mass_percent), friction=friction.name,
+                  road=dict(road_class=road.road_class, speed_m_s=road.speed, duration_s=road.duration,
+                            seed=road.seed, fade_s=fade), t_skip_s=t_skip, friction_J=float(e["friction_J"]),
+                  balance_error_J=float(e["balance_error_J"]), comfort=metrics, static=loaded.report)
+    if out is not None:
+        with CSVAppender(out / "signals.csv", SIGNAL_COLUMNS,
+                         header_comment=f"road run {label}: z from static equilibrium (m, up), accelerations "
+                                        f"m/s^2, spring force = body weight + change (N)") as csv:
+            for row in zip(*(sig[c] for c in SIGNAL_COLUMNS)):
+                csv.append(dict(zip(SIGNAL_COLUMNS, row)))
+        (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2))
+    report["signals"] = sig
+    return report
+
+
+def _spring_force(loaded, sig):
+    """Force (N) of the spring on the body from the body's equation of motion (damper and seat forces
+    from the sampled motions)."""
+    v = loaded.vehicle
+    seat_travel = sig["z_seat"] - sig["z_body"]
+    seat = (GRAVITY * v.seat_and_driver_mass - v.seat_stiffness_ks * seat_travel
+            - v.seat_damping_cs * np.gradient(seat_travel, sig["time_s"]))      # compression force of the seat
+    damper = v.suspension_damping_c * np.gradient(sig["z_body"] - sig["z_axle"], sig["time_s"])
+    return v.body_mass * (sig["acc_body"] + GRAVITY) + seat + damper
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
