@@ -74,6 +74,15 @@ def cmd_bench(args):
     from .bench import run_benchmark
 
     _init(args)
+    if args.stand:
+        from .bench import stand_benchmark
+        r = stand_benchmark(args.spring, frequency=args.frequency, simulated_s=args.simulated_s, state=args.state)
+        print(json.dumps(r, indent=2) if args.json else
+              f"stand {r['spring']}: {r['elements']} hex8, dt {r['dt_s']:.4g} s, added mass "
+              f"{r['added_mass_kg']:.3g} kg, {r['frequency_hz']} Hz: {r['wall_s_per_simulated_s']:.4g} s wall per "
+              f"simulated s, {r['steps_per_s']:.4g} steps/s, {r['element_cycles_per_s'] / 1e6:.3g} M element-cycles/s "
+              f"(measured over {r['simulated_s']:.4g} s; one cycle ~{r['cycle_wall_s_estimate']:.0f} s wall)")
+        return 0
     if args.contact:
         from .bench import contact_scaling, spring_contact_share
         res = dict(contact_scaling=contact_scaling(tuple(args.sizes)),
@@ -176,6 +185,10 @@ def build_parser():
     p.add_argument("--contact", action="store_true",
                    help="contact benchmark instead: two plates with SIZES interface faces, and a spring")
     p.add_argument("--spring", default=str(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"))
+    p.add_argument("--stand", action="store_true", help="stand test instead: wall s per simulated s on SPRING")
+    p.add_argument("--frequency", type=float, default=2.0, help="stand frequency, Hz")
+    p.add_argument("--simulated-s", type=float, default=None, help="stand time measured (default: 10 %% of the ramp)")
+    p.add_argument("--state", default=None, help="saved preload (.npz) to reuse, or to write if missing")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
