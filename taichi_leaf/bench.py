@@ -168,3 +168,50 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
     return dict(arch=str(arch).split(".")[-1], machine=platform.processor() or platform.machine(),
                 cpu_count=__import__("os").cpu_count(), results=results,
                 vtu_output=vtu_overhead(samples=vtu_samples, repeats=repeats))
+
+
+def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, friction="dry_clean",
+                    simulated_s=None, state=None, warmup_samples=2):
+    """Wall time per simulated second of the test stand (``stages.stand_test``'s State, sampler and
+    run loop) from the preloaded spring, over ``simulated_s`` (default a tenth of the half-cycle ramp:
+    a full quasi-static cycle of the default spring takes many minutes). state: a saved preload
+    (``stages.save_stage``) to reuse; computed and saved there if missing or not matching."""
+    from pathlib import Path
+
+    from .contact import Friction, friction_preset
+    from .solver import run
+    from .spring import load_spring
+    from .stages import StageMismatch, load_stage, preload, save_stage, stand_state
+
+    spring = load_spring(spring_file)
+    pre = None
+    if state is not None and Path(state).exists():
+        try:
+            pre = load_stage(state, spring=spring, friction=Friction(0.0))
+        except StageMismatch:
+            pre = None
+    reused = pre is not None
+    if pre is None:
+        pre = preload(spring)
+        if state is not None:
+            save_stage(pre, state)
+    st, duration, t_ramp, every, hist, sample = stand_state(pre, amplitude, frequency, 1, offset,
+                                                           friction_preset(friction))
+    simulated_s = simulated_s or 0.1 * t_ramp
+    st.advance(warmup_samples * every)                # kernels compiled / loaded outside the timing
+    step0 = st.step
+    t0 = time.perf_counter()
+    run(st, simulated_s, progress=False, on_sample=sample, label="stand bench")
+    wall = time.perf_counter() - t0
+    steps = st.step - step0
+    ts = st.ts
+    return dict(spring=str(spring_file), elements=st.n_elements, nodes=st.n_nodes,
+                slave_nodes=int(len(st.contact_data["sl_node"])), loop=st.loop, friction=friction,
+                frequency_hz=frequency, amplitude_m=amplitude, offset_m=offset, dt_s=st.dt,
+                dt_critical_s=ts.dt_critical, mass_scaling=st.solver.mass_scaling_dt is not None,
+                added_mass_kg=ts.added_mass, added_mass_percent=float(ts.added_mass_percent),
+                simulated_s=simulated_s, part_of_run="start of the ramp to the low point",
+                steps=steps, sample_every=every, wall_s=wall, wall_s_per_simulated_s=wall / simulated_s,
+                steps_per_s=steps / wall, element_cycles_per_s=steps * st.n_elements / wall,
+                cycle_simulated_s=duration, cycle_wall_s_estimate=duration * wall / simulated_s,
+                preload_wall_s=pre.report["wall_s"], preload_reused=reused)

@@ -7,6 +7,8 @@ A stand run (the only kind so far; the road run comes with the vehicle coupling)
     spring = "small_2leaf.toml"      # path relative to this file
     friction = "dry_clean"           # a Table 2 preset, "none", or a table {mu_s, mu_k, gamma}
     out = "runs/stand"               # optional, relative to the working directory
+    state = "stand_small_pre.npz"    # optional, relative to this file: the preload is reused from it if
+                                     # it was saved for this spring and friction, else computed and saved
 
     [stand]
     amplitude = 0.002                # m, clamp motion up and down
@@ -22,7 +24,7 @@ from pathlib import Path
 from .contact import Friction, friction_preset
 from .spring import load_spring, tomllib
 
-_KEYS = {"run": {"kind", "spring", "friction", "out"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
+_KEYS = {"run": {"kind", "spring", "friction", "out", "state"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
 
 
 def _fail(path, msg):
@@ -66,22 +68,47 @@ def load_run(path):
                     else Friction(**fr))
     except (TypeError, ValueError) as e:
         _fail(path, f"[run] friction = {fr!r}: {e}")
+    state = run.get("state")
+    if state is not None and not (isinstance(state, str) and state.endswith(".npz")):
+        _fail(path, f"[run] state = {state!r}: must be a file name ending in .npz")
     spring = load_spring(path.parent / run["spring"])
     return dict(kind="stand", spring=spring, friction=friction, out=run.get("out", "runs/" + path.stem),
                 amplitude=float(stand["amplitude"]), frequency=float(stand["frequency"]), cycles=cycles,
-                offset=float(offset))
+                offset=float(offset), state=None if state is None else path.parent / state)
+
+
+def preload_for(cfg):
+    """The preload of a run: from cfg['state'] if that file was saved for this spring and friction, else
+    computed (and saved there if given). Returns (Preloaded, note for the report)."""
+    from .stages import StageMismatch, load_stage, preload, save_stage
+
+    path = cfg.get("state")
+    why = "no state file given"
+    if path is not None and Path(path).exists():
+        try:
+            return load_stage(path, spring=cfg["spring"], friction=cfg["friction"]), dict(path=str(path), reused=True)
+        except StageMismatch as e:
+            why = f"not reused: {e}"
+    elif path is not None:
+        why = "not there yet"
+    pre = preload(cfg["spring"], friction=cfg["friction"])
+    if path is not None:
+        save_stage(pre, path)
+    return pre, dict(path=None if path is None else str(path), reused=False, note=why)
 
 
 def run_stand(cfg, out=None):
-    """Preload, then the stand cycles; writes force_deflection.csv and report.json into the out folder."""
-    from .stages import preload, stand_test
+    """Preload (or reuse the saved one), then the stand cycles; writes force_deflection.csv and
+    report.json into the out folder."""
+    from .stages import stand_test
 
     out = Path(out or cfg["out"])
     out.mkdir(parents=True, exist_ok=True)
-    pre = preload(cfg["spring"], friction=cfg["friction"])
+    pre, state = preload_for(cfg)
     res = stand_test(pre, cfg["amplitude"], cfg["frequency"], cfg["cycles"], cfg["offset"],
                      out_csv=out / "force_deflection.csv")
     keep = {k: v for k, v in res.items() if k not in ("history", "state", "preload")}
-    report = dict(spring=cfg["spring"].name, friction=cfg["friction"].name, preload=pre.report, stand=keep)
+    report = dict(spring=cfg["spring"].name, friction=cfg["friction"].name, preload=pre.report, state=state,
+                  stand=keep)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     return report

@@ -18,19 +18,23 @@ curves start at the preload closure and add the stand motion: deflection = upwar
 axle pushing the spring towards flat), force = net upward force of the clamp on the spring.
 """
 
+import hashlib
+import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from . import io as io_mod
 from . import loads as L
-from .config import Solver
+from .config import Material, Solver
 from .contact import ContactPair, Friction
-from .solver import State, relax, run
-from .spring import build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate, spring_mass, surface_height
+from .solver import _LOAD_ARRAYS, State, StatePack, relax, run
+from .spring import (Leaf, Spring, build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate, spring_mass,
+                     surface_height)
 
 
 
@@ -233,13 +237,11 @@ def preload(spring, friction=None, split=0.5, t_ramp=None, solver=None, damping_
     friction = Friction(0.0) if friction is None else friction
     gap = float(sum(centre_gaps(spring)))
     t_ramp = t_ramp or 3.0 / first_mode_estimate(spring)
-    ramp = L.Curve.smooth_ramp(t_ramp)
     mesh = spring_mesh(spring)
     ckw = dict(damping_percent=damping_percent, penalty_scale=penalty_scale)
     top, bottom = -split * gap, (1 - split) * gap
     plates = clamp_plates(spring, mesh, top, bottom)
-    loads = _supports() + _clamp_loads(plates, ramp)
-    st = State(mesh, spring.material, loads, solver, contact=leaf_contacts(spring, friction, **ckw))
+    st = _preload_state(spring, mesh, plates, friction, ckw, solver, t_ramp)
     t0 = time.perf_counter()
     e = relax(st, tol=tol, max_steps=max_steps, force_tol=force_tol)
     wall = time.perf_counter() - t0
@@ -263,22 +265,110 @@ def _continue(pre, top_motion, friction=None, solver=None):
     return st
 
 
-def static_rate(pre, delta=None, t_ramp=None, tol=1e-7, force_tol=1e-5):
+STAGE_FORMAT = "taichi_leaf.stage/1"
+
+
+class StageMismatch(ValueError):
+    """A saved stage that does not belong to the spring, friction or mesh it is asked for."""
+
+
+def mesh_hash(mesh):
+    """SHA-256 of a mesh's reference points and connectivity: a saved state fits only the same mesh."""
+    h = hashlib.sha256(np.ascontiguousarray(mesh.points, np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.hexes, np.int64).tobytes())
+    return h.hexdigest()
+
+
+def _preload_state(spring, mesh, plates, friction, contact_kw, solver, t_ramp, loop=None):
+    """The State ``preload`` builds (clamp seats closing over a smooth ramp of t_ramp), not yet run."""
+    loads = _supports() + _clamp_loads(plates, L.Curve.smooth_ramp(t_ramp))
+    return State(mesh, spring.material, loads, solver, contact=leaf_contacts(spring, friction, **contact_kw),
+                 loop=loop)
+
+
+def save_stage(pre, path):
+    """Write a ``Preloaded`` to one .npz: the State's state arrays (all but the load and pair parameters,
+    as ``State.continue_from`` takes them over) and JSON metadata (spring, friction, closures, plates,
+    contact and solver settings, report, mesh hash). ``load_stage`` rebuilds it. Returns the path."""
+    st = pre.state
+    meta = dict(format=STAGE_FORMAT, spring=asdict(pre.spring), friction=asdict(pre.friction),
+                closure_top=pre.closure_top, closure_bottom=pre.closure_bottom, plates=pre.plates,
+                contact_kw=pre.contact_kw, solver=asdict(pre.solver), report=pre.report, loop=st.loop,
+                mesh_hash=mesh_hash(st.mesh), elements=st.n_elements, nodes=st.n_nodes, time_s=st.time,
+                step=st.step)
+    arrays = {f"state/{name}": st.arrays[name].to_numpy() for name in StatePack.members if name not in _LOAD_ARRAYS}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:      # a file object: np.savez would append .npz to another suffix
+        np.savez_compressed(fh, meta=np.array(json.dumps(meta, default=float)), **arrays)
+    return path
+
+
+def load_stage(path, spring=None, friction=None):
+    """Rebuild a ``Preloaded`` saved by ``save_stage``: the State is rebuilt from the saved spring and
+    settings and its state arrays restored. The mesh built now must hash as the saved one. With
+    ``spring`` / ``friction`` given, the file must have been saved for them. Raises StageMismatch (names
+    the file and what differs) or ValueError (not a stage file)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            data = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("state/")}
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{path}: not a saved stage (.npz from save_stage): {e}") from None
+    if meta.get("format") != STAGE_FORMAT:
+        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {STAGE_FORMAT!r}")
+    sd = dict(meta["spring"])
+    saved_spring = Spring(**{**sd, "leaves": tuple(Leaf(**leaf) for leaf in sd["leaves"]),
+                             "material": Material(**sd["material"])})
+    saved_friction = Friction(**meta["friction"])
+    if spring is not None and spring != saved_spring:
+        diff = [k for k in sd if getattr(spring, k) != getattr(saved_spring, k)]
+        raise StageMismatch(f"{path}: saved for spring {saved_spring.name!r}, not for {spring.name!r} "
+                            f"(differs in: {', '.join(diff)})")
+    if friction is not None and friction != saved_friction:
+        raise StageMismatch(f"{path}: saved with friction {saved_friction}, not {friction}")
+    mesh = spring_mesh(saved_spring)
+    if mesh_hash(mesh) != meta["mesh_hash"]:
+        raise StageMismatch(f"{path}: the mesh of spring {saved_spring.name!r} built now ({mesh.n_elements} hex8, "
+                            f"{mesh.n_nodes} nodes) differs from the saved one ({meta['elements']} hex8, "
+                            f"{meta['nodes']} nodes): the file predates a change of the mesh; run the preload again")
+    solver = Solver(**meta["solver"])
+    st = _preload_state(saved_spring, mesh, meta["plates"], saved_friction, meta["contact_kw"], solver,
+                        meta["report"]["t_ramp_s"], loop=meta["loop"])
+    for name in StatePack.members:
+        if name in _LOAD_ARRAYS:
+            continue
+        want = st.arrays[name].to_numpy().shape
+        if name not in data or data[name].shape != want:
+            got = data[name].shape if name in data else "missing"
+            raise StageMismatch(f"{path}: state array {name!r} is {got}, this State needs {want}")
+    # continue_from reads ``src.arrays[name].to_numpy()``: the saved arrays in that shape.
+    st.continue_from(SimpleNamespace(arrays={k: SimpleNamespace(to_numpy=lambda a=a: a) for k, a in data.items()}))
+    st.time, st.step = float(meta["time_s"]), int(meta["step"])
+    return Preloaded(st, meta["report"], saved_spring, saved_friction, meta["closure_top"], meta["closure_bottom"],
+                     meta["contact_kw"], solver, meta["plates"])
+
+
+def static_rate(pre, delta=None, t_ramp=None, tol=1e-7, force_tol=1e-5, friction=None):
     """Static rate (N/m) from the preloaded state: the clamp moved up by ``delta`` (default 1 % of the
     span's beam-theory deflection scale: 0.2 mm per 100 mm of span), relaxed; rate = force change /
-    delta. Returns dict rate_N_m, rate_stepped_stack_N_m, rate_ratio (to it), rate_tip_contact_N_m,
-    rate_ratio_tip_contact, rate_triangular_plate_N_m, delta_m, force_before_N, force_after_N, wall_s."""
+    delta. friction: the interleaf friction while the clamp moves (default: the preload's). Returns dict
+    rate_N_m, rate_stepped_stack_N_m, rate_ratio (to it), rate_tip_contact_N_m, rate_ratio_tip_contact,
+    rate_bonded_N_m (bonded stepped stack: the bound for full stick), rate_triangular_plate_N_m, delta_m,
+    force_before_N, force_after_N, wall_s."""
     spring = pre.spring
     delta = delta or 2e-3 * spring.span
     t_ramp = t_ramp or 3.0 / first_mode_estimate(spring)
     ramp = L.Curve.smooth_ramp(t_ramp)
-    st = _continue(pre, L.Curve(ramp.times, tuple(delta * np.asarray(ramp.values))))
+    st = _continue(pre, L.Curve(ramp.times, tuple(delta * np.asarray(ramp.values))), friction)
     f0 = clamp_force(st)
     t0 = time.perf_counter()
     e = relax(st, tol=tol, force_tol=force_tol)
     k = (clamp_force(st) - f0) / delta
     kb, kt = rate_stepped_stack(spring), rate_tip_contact(spring)
     return dict(rate_N_m=k, rate_stepped_stack_N_m=kb, rate_ratio=k / kb, rate_tip_contact_N_m=kt,
+                rate_bonded_N_m=float(rate_stepped_stack(spring, bonded=True)),
                 rate_ratio_tip_contact=k / kt, rate_triangular_plate_N_m=rate_triangular_plate(spring),
                 delta_m=delta, force_before_N=f0,
                 force_after_N=clamp_force(st), residual_kinetic_ratio=e["residual_kinetic_ratio"],
@@ -302,24 +392,20 @@ def stand_motion(amplitude, frequency, cycles, offset=0.0, t_ramp=None, points_p
     return L.Curve(tuple(t), tuple(d)), t_ramp
 
 
-def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t_ramp=None, out_csv=None,
-               samples_per_cycle=200, damping_alpha=0.0, **preload_kw):
-    """Test stand: eyes on the stand, the clamp moved up (``stand_motion``: smooth ramp over t_ramp,
-    default half a cycle, then offset + amplitude sin for ``cycles`` cycles), from the preloaded state.
-    damping_alpha: mass-proportional damping (1/s) during the stand run, 0 = none; its dissipation is in
-    damping_J_cycle with the contact damping's.
-
-    pre: a ``Preloaded`` (from ``preload``) or a Spring (preloaded first with ``preload_kw``).
-    friction: the interleaf friction of the stand run (default: the preload's).
-    Writes ``out_csv`` (deflection_m, force_N, time_s) if given. Returns dict: loop_area_J (last cycle,
-    np.trapezoid of force over deflection), friction_J_cycle, damping_J_cycle (contact and mass damping),
-    secant_stiffness_N_m (force range / deflection range, last cycle), dynamic_stiffness_N_m (first
-    harmonic of force / amplitude), loss_angle_deg, wall_s, simulated_s, steps, dt_s, history (arrays).
-    """
+def _check_stand(amplitude, frequency, cycles):
     if not (amplitude > 0 and frequency > 0 and cycles >= 1):
         raise ValueError(f"amplitude={amplitude!r}, frequency={frequency!r}, cycles={cycles!r}: must be > 0, > 0, >= 1")
-    if not isinstance(pre, Preloaded):
-        pre = preload(pre, friction=friction if friction is not None else Friction(0.0), **preload_kw)
+
+
+def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t_ramp=None,
+                samples_per_cycle=200, damping_alpha=0.0):
+    """The State of a stand run from ``pre`` (arguments: ``stand_test``) and its sampler.
+
+    Returns (state, duration_s, t_ramp_s, sample_every, history, sample): ``sample(st, e)`` appends
+    (time, clamp deflection, clamp force, friction, damping, strain, kinetic energy, external work) to
+    ``history``.
+    """
+    _check_stand(amplitude, frequency, cycles)
     motion, t_ramp = stand_motion(amplitude, frequency, cycles, offset, t_ramp)
     dt = pre.state.dt
     every = max(1, int(round(1.0 / (frequency * samples_per_cycle * dt))))
@@ -333,11 +419,37 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
 
     def sample(st, e):
         hist.append((st.time, st.displacements()[clamp, 2].mean() - d0, clamp_force(st), e["friction_J"],
-                     e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"]))
+                     e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"],
+                     e["external_work_J"]))
 
     sample(st, st.energies())
+    return st, t_ramp + cycles / frequency, t_ramp, every, hist, sample
+
+
+def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t_ramp=None, out_csv=None,
+               samples_per_cycle=200, damping_alpha=0.0, **preload_kw):
+    """Test stand: eyes on the stand, the clamp moved up (``stand_motion``: smooth ramp over t_ramp,
+    default half a cycle, then offset + amplitude sin for ``cycles`` cycles), from the preloaded state.
+    damping_alpha: mass-proportional damping (1/s) during the stand run, 0 = none; its dissipation is in
+    damping_J_cycle with the contact damping's.
+
+    pre: a ``Preloaded`` (from ``preload``) or a Spring (preloaded first with ``preload_kw``).
+    friction: the interleaf friction of the stand run (default: the preload's).
+    Writes ``out_csv`` (deflection_m, force_N, time_s) if given. Returns dict: loop_area_J (last cycle:
+    the integral of clamp force over deflection taken every step, i.e. the run's external work, as the
+    stand has no other loads), loop_area_sampled_J (np.trapezoid of the sampled record: with mu_s > mu_k
+    the clamp force chatters near 50 kHz, +-15 % of its range, and the record aliases it: 200 to 1000
+    samples per cycle put it 1 to 10 % off), friction_J_cycle, damping_J_cycle (contact and mass damping),
+    secant_stiffness_N_m (force range / deflection range, last cycle), dynamic_stiffness_N_m (first
+    harmonic of force / amplitude), loss_angle_deg, wall_s, simulated_s, steps, dt_s, history (arrays).
+    """
+    _check_stand(amplitude, frequency, cycles)      # before a preload that may take minutes
+    if not isinstance(pre, Preloaded):
+        pre = preload(pre, friction=friction if friction is not None else Friction(0.0), **preload_kw)
+    st, duration, t_ramp, every, hist, sample = stand_state(pre, amplitude, frequency, cycles, offset, friction,
+                                                           t_ramp, samples_per_cycle, damping_alpha)
+    dt = st.dt
     t0 = time.perf_counter()
-    duration = t_ramp + cycles / frequency
     run(st, duration, progress=False, on_sample=sample, label="stand")
     wall = time.perf_counter() - t0
     h = np.array(hist)
@@ -354,7 +466,8 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
                          header_comment=f"stand test {pre.spring.name}: amplitude {amplitude} m, frequency "
                                         f"{frequency} Hz, cycles {cycles}, offset {offset} m; deflection = clamp "
                                         f"up from the preloaded state, force = net upward clamp force")
-    return dict(loop_area_J=area, friction_J_cycle=float(h[last, 3][-1] - h[last, 3][0]),
+    return dict(loop_area_J=float(h[last, 7][-1] - h[last, 7][0]), loop_area_sampled_J=area,
+                friction_J_cycle=float(h[last, 3][-1] - h[last, 3][0]),
                 damping_J_cycle=float(h[last, 4][-1] - h[last, 4][0]),
                 secant_stiffness_N_m=float(np.ptp(fl) / np.ptp(dl)),
                 dynamic_stiffness_N_m=float(math.hypot(c[1], c[2]) / amplitude),

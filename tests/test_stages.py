@@ -11,7 +11,8 @@ import pytest
 
 from taichi_leaf import io as tio
 from taichi_leaf import stages
-from taichi_leaf.contact import Friction
+from taichi_leaf.contact import Friction, friction_preset
+from taichi_leaf.experiment import load_run, preload_for
 from taichi_leaf.spring import load_spring
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
@@ -41,8 +42,13 @@ def test_preload_reaches_equilibrium_with_clamp_force_and_tip_contact(small_prel
     assert c["tip_share"] > 0.5
 
 
-def test_frictionless_static_rate_follows_beam_theory(small_preloaded):
-    r = stages.static_rate(small_preloaded)
+@pytest.fixture(scope="module")
+def small_rate(small_preloaded):
+    return stages.static_rate(small_preloaded)
+
+
+def test_frictionless_static_rate_follows_beam_theory(small_rate):
+    r = small_rate
     print(f"\nstatic rate small_2leaf: FE {r['rate_N_m']:.4g} N/m; tip-contact beam theory "
           f"{r['rate_tip_contact_N_m']:.4g} ({r['rate_ratio_tip_contact'] - 1:+.1%}); stepped stack "
           f"{r['rate_stepped_stack_N_m']:.4g} ({r['rate_ratio'] - 1:+.1%}); triangular plate "
@@ -89,3 +95,116 @@ def test_stand_motion_is_smooth_at_the_switch():
     i = np.searchsorted(t, t_ramp)
     assert abs(v[i - 1]) < 1e-3 * 2 * np.pi * 10.0 * 1e-3 * 10 and abs(v[i]) < 0.05 * 2 * np.pi * 10.0 * 1e-3
     assert d[-1] == pytest.approx(1e-3) and d.max() == pytest.approx(3e-3, rel=1e-3)
+
+
+# Stand cycles with friction: 2 cycles, the last one measured. The first cycle starts from the ramp's end
+# on the loading branch, with no friction history, so its path need not be closed; the second starts and
+# ends on the same branch, a closed loop.
+STAND = dict(frequency=20.0, cycles=2, offset=2e-3)     # first mode ~300 Hz: quasi-static
+PRESETS = ("rusty_dry", "dry_clean", "graphite_grease")
+
+
+@pytest.fixture(scope="module")
+def preset_loops(stand_preloaded):
+    return {name: stages.stand_test(stand_preloaded, amplitude=1e-3, friction=friction_preset(name), **STAND)
+            for name in PRESETS}
+
+
+def test_loop_area_orders_with_the_friction_presets_and_equals_friction_energy(preset_loops):
+    for name, r in preset_loops.items():
+        print(f"\nstand stand_small {name}: loop area {r['loop_area_J']:.4g} J (sampled record "
+              f"{r['loop_area_sampled_J']:.4g} J), friction energy {r['friction_J_cycle']:.4g} J "
+              f"({r['loop_area_J'] / r['friction_J_cycle'] - 1:+.2%}), damping {r['damping_J_cycle']:.2g} J, "
+              f"secant {r['secant_stiffness_N_m']:.4g} N/m, {r['wall_s']:.1f} s")
+    areas = [preset_loops[name]["loop_area_J"] for name in PRESETS]
+    # Table 2: mu_k 0.31 > 0.150 > 0.120; the loop area is the work of the interleaf friction.
+    assert areas[0] > areas[1] > areas[2] > 0
+    for r in preset_loops.values():
+        # Issue's 2 %: over a closed cycle the elastic and kinetic energy return to their start, so the
+        # force-deflection work is what friction (and the small contact damping) dissipated.
+        assert r["loop_area_J"] == pytest.approx(r["friction_J_cycle"], rel=0.02)
+
+
+def test_equivalent_stiffness_falls_as_the_amplitude_grows(stand_preloaded, preset_loops):
+    amplitudes = (0.5e-3, 1e-3, 2e-3)
+    rusty = [stages.stand_test(stand_preloaded, amplitude=a, friction=friction_preset("rusty_dry"), **STAND)
+             if a != 1e-3 else preset_loops["rusty_dry"] for a in amplitudes]
+    # Control without friction (no history: one cycle is its steady loop).
+    free = [stages.stand_test(stand_preloaded, amplitude=a, friction=Friction(0.0), **{**STAND, "cycles": 1})
+            for a in (amplitudes[0], amplitudes[-1])]
+    for a, r in zip(amplitudes, rusty):
+        print(f"\nstand stand_small rusty_dry +-{1e3 * a:.1f} mm: secant {r['secant_stiffness_N_m']:.4g} N/m, "
+              f"dynamic {r['dynamic_stiffness_N_m']:.4g} N/m, loss angle {r['loss_angle_deg']:.2f} deg")
+    for a, r in zip((amplitudes[0], amplitudes[-1]), free):
+        print(f"stand stand_small mu 0 +-{1e3 * a:.1f} mm: secant {r['secant_stiffness_N_m']:.4g} N/m, "
+              f"dynamic {r['dynamic_stiffness_N_m']:.4g} N/m")
+    for key in ("secant_stiffness_N_m", "dynamic_stiffness_N_m"):
+        k = [r[key] for r in rusty]
+        # Friction: the leaves stick after each reversal (stiffer) and slip once the shear reaches mu N, a
+        # fixed force, so the slipping share, and the softening, grows with the amplitude.
+        assert k[0] > k[1] > k[2], key
+        # The fall is friction's, not the geometry's: without friction the same amplitudes change the
+        # stiffness by less than a fifth of the fall with friction.
+        fall, free_change = k[0] - k[2], abs(free[0][key] - free[1][key])
+        assert free_change < 0.2 * fall, key
+
+
+def test_high_friction_rate_rises_towards_but_stays_below_the_bonded_bound(small_preloaded, small_rate):
+    stuck = stages.static_rate(small_preloaded, friction=Friction(1000.0))
+    k0, k, kb = small_rate["rate_N_m"], stuck["rate_N_m"], stuck["rate_bonded_N_m"]
+    print(f"\nstatic rate small_2leaf: mu 0 {k0:.4g} N/m, mu 1000 {k:.4g} N/m ({k / k0:.2f} x), bonded stack "
+          f"{kb:.4g} N/m (mu 1000 / bonded {k / kb:.2f}); {stuck['wall_s']:.1f} s")
+    # Rises: by more than the 5 % within which the frictionless FE rate meets beam theory (so the rise is
+    # not a discretisation effect). Below the bound: shear passes only where the leaves press on each other
+    # (tips, clamp), never over the whole overlap as in a bonded stack.
+    assert k > 1.05 * k0
+    assert k < kb
+
+
+def test_saved_preload_gives_the_same_stand_history(stand_preloaded, preset_loops, tmp_path):
+    path = stages.save_stage(stand_preloaded, tmp_path / "pre.stage.npz")
+    back = stages.load_stage(path, spring=stand_preloaded.spring, friction=stand_preloaded.friction)
+    assert back.report == stand_preloaded.report and back.plates == stand_preloaded.plates
+    np.testing.assert_array_equal(back.state.positions(), stand_preloaded.state.positions())
+    again = stages.stand_test(back, amplitude=1e-3, friction=friction_preset("rusty_dry"), **STAND)
+    ref = preset_loops["rusty_dry"]["history"]
+    # The restored arrays are the saved float64 bits and the run is deterministic: the same history to
+    # round-off (1e-12 of the peak force), anything more is a state the file did not restore.
+    scale = np.abs(ref["force_N"]).max()
+    np.testing.assert_allclose(again["history"]["force_N"], ref["force_N"], rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(again["history"]["deflection_m"], ref["deflection_m"], rtol=0, atol=1e-15)
+
+
+def test_saved_preload_refuses_another_spring_friction_or_file(stand_preloaded, tmp_path):
+    path = stages.save_stage(stand_preloaded, tmp_path / "pre.npz")
+    other = load_spring(MESHES / "small_2leaf.toml")
+    with pytest.raises(stages.StageMismatch, match=rf"{path}.*spring 'stand_small', not for 'small_2leaf'"):
+        stages.load_stage(path, spring=other)
+    with pytest.raises(stages.StageMismatch, match=rf"{path}.*friction"):
+        stages.load_stage(path, friction=Friction(0.3))
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a stage")
+    with pytest.raises(ValueError, match=rf"{bad}: not a saved stage"):
+        stages.load_stage(bad)
+
+
+def test_run_file_state_is_saved_then_reused_and_recomputed_when_it_does_not_match(tmp_path):
+    text = (f'[run]\nkind = "stand"\nspring = "{MESHES / "stand_small.toml"}"\nfriction = "none"\n'
+            f'state = "pre.npz"\n[stand]\namplitude = 0.001\nfrequency = 20.0\n')
+    run = tmp_path / "stand.toml"
+    run.write_text(text)
+    cfg = load_run(run)
+    assert cfg["state"] == tmp_path / "pre.npz"
+    first, note = preload_for(cfg)
+    assert not note["reused"] and (tmp_path / "pre.npz").exists()
+    second, note = preload_for(cfg)
+    assert note["reused"] and second.report == first.report
+    run.write_text(text.replace('friction = "none"', 'friction = "dry_clean"'))
+    third, note = preload_for(load_run(run))
+    assert not note["reused"] and "friction" in note["note"] and third.friction.name == "dry_clean"
+    for bad, message in (('stat = "pre.npz"', "[run] unknown key 'stat'"), ("state = 3", "[run] state = 3"),
+                         ('state = "pre.toml"', "ending in .npz")):
+        run.write_text(text.replace('state = "pre.npz"', bad))
+        with pytest.raises(ValueError) as err:
+            load_run(run)
+        assert str(run) in str(err.value) and message in str(err.value)
