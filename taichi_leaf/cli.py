@@ -140,6 +140,45 @@ def cmd_render(args):
     return render_main(args.rest)
 
 
+def _param(text):
+    name, sep, value = text.partition("=")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
+
+
+def cmd_synth(args):
+    """Synthetic measurement (twin experiment): a run file's model with an effect on, noise, sensor low-pass."""
+    from .diagnose import synthesize
+    from .effects import effect
+
+    if args.effect:
+        effect(args.effect)                     # an unknown name fails before the kernels compile
+    _init(args)
+    out, _ = synthesize(args.run_file, args.out, args.effect, dict(args.param), noise=args.noise,
+                        lowpass_hz=args.lowpass, sample_rate=args.sample_rate, seed=args.seed)
+    print(f"{out}: experiment.toml, data.csv, truth.json ({args.effect or 'baseline'} {dict(args.param)}, "
+          f"noise {args.noise}, low-pass {args.lowpass} Hz)")
+    return 0
+
+
+def cmd_diagnose(args):
+    """Diagnose a measured folder (experiment.toml + data.csv): the missing effect, calibrated, held out."""
+    from .diagnose import ROAD_MESSAGE, diagnose, load_experiment
+
+    exp = load_experiment(args.measured)          # checked before any kernel runs
+    if exp.kind == "road":
+        raise ValueError(f"{exp.path}: {ROAD_MESSAGE}")
+    _init(args)
+    r = diagnose(exp, args.out)
+    fr = r["forward_runs"]
+    print(f"effect: {r['effect']} {r['parameters']}; gap {r['gap_before']:.4f} -> {r['gap_after']:.4f} "
+          f"(held out {r['gap_holdout_before']:.4f} -> {r['gap_holdout_after']:.4f}); {fr['stand_runs']} stand runs, "
+          f"{fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
+    return 0
+
+
 def cmd_mesh(args):
     """Mesh a spring TOML to VTU and print its summary (leaves, elements, nodes, mass, beam-theory rates)."""
     from .spring import build_mesh, load_spring, summary, write_vtu
@@ -206,6 +245,22 @@ def build_parser():
     p.add_argument("--exposure-h", type=float, default=8.0, help="daily exposure time, hours")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_comfort)
+
+    p = sub.add_parser("synth", help=cmd_synth.__doc__)
+    p.add_argument("run_file", help="run file or experiment.toml (stand): the model and the excitation")
+    p.add_argument("--effect", default=None, help="effect switched on (taichi_leaf.effects); default none")
+    p.add_argument("--param", type=_param, action="append", default=[], help="NAME=VALUE of the effect")
+    p.add_argument("--noise", type=float, default=0.0, help="white noise std, fraction of each channel's range")
+    p.add_argument("--lowpass", type=float, default=None, help="sensor low-pass, Hz (default: the file's)")
+    p.add_argument("--sample-rate", type=float, default=None, help="Hz (default: the file's, else 50 per cycle)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="folder to write (measured-data format)")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("diagnose", help=cmd_diagnose.__doc__)
+    p.add_argument("measured", help="folder with experiment.toml and data.csv")
+    p.add_argument("--out", required=True, help="folder for report.json, report.md, figures")
+    p.set_defaults(func=cmd_diagnose)
 
     p = sub.add_parser("mesh", help=cmd_mesh.__doc__)
     p.add_argument("spring", help="spring definition TOML (see meshes/default_7leaf.toml)")

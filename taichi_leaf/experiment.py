@@ -31,9 +31,24 @@ def _fail(path, msg):
     raise ValueError(f"{path}: {msg}")
 
 
-def load_run(path):
-    """Read a run file; unknown tables or keys, missing keys and bad values name the file and key."""
+def _friction(path, run):
+    """The [run] friction of a run file: a Table 2 preset name, "none", or a table {mu_s, mu_k, gamma}."""
+    fr = run.get("friction", "none")
+    try:
+        return (Friction(0.0) if fr == "none" else friction_preset(fr) if isinstance(fr, str)
+                else Friction(**fr))
+    except (TypeError, ValueError) as e:
+        _fail(path, f"[run] friction = {fr!r}: {e}")
+
+
+def load_run(path, extra=None, kinds=("stand",)):
+    """Read a run file; unknown tables or keys, missing keys and bad values name the file and key.
+
+    extra: {table: keys} accepted besides those above (more tables, or more keys of [run] / [stand]),
+    their values left to the caller (returned raw as cfg['tables']); kinds: the accepted [run] kinds. A
+    kind other than 'stand' gives only kind, spring, friction, out and tables."""
     path = Path(path)
+    known = {t: _KEYS.get(t, set()) | set((extra or {}).get(t, ())) for t in [*_KEYS, *(extra or {})]}
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -41,16 +56,20 @@ def load_run(path):
     except tomllib.TOMLDecodeError as e:
         _fail(path, f"invalid TOML: {e}")
     for table, content in data.items():
-        if table not in _KEYS:
-            _fail(path, f"unknown table [{table}]; known: {', '.join('[' + k + ']' for k in _KEYS)}")
+        if table not in known:
+            _fail(path, f"unknown table [{table}]; known: {', '.join('[' + k + ']' for k in known)}")
         for key in content:
-            if key not in _KEYS[table]:
-                _fail(path, f"[{table}] unknown key {key!r}; known: {', '.join(sorted(_KEYS[table]))}")
+            if key not in known[table]:
+                _fail(path, f"[{table}] unknown key {key!r}; known: {', '.join(sorted(known[table]))}")
     run = data.get("run") or _fail(path, "missing table [run]")
-    if run.get("kind") != "stand":
-        _fail(path, f"[run] kind = {run.get('kind')!r}: only 'stand' runs exist so far")
+    if run.get("kind") not in kinds:
+        _fail(path, f"[run] kind = {run.get('kind')!r}: " + ("only 'stand' runs exist so far" if kinds == ("stand",)
+                                                             else f"must be one of {', '.join(kinds)}"))
     if "spring" not in run:
         _fail(path, "[run] missing key 'spring'")
+    if run["kind"] != "stand":
+        return dict(kind=run["kind"], spring=load_spring(path.parent / run["spring"]), friction=_friction(path, run),
+                    out=run.get("out", "runs/" + path.stem), tables=data)
     stand = data.get("stand") or _fail(path, "missing table [stand]")
     for key in ("amplitude", "frequency"):
         val = stand.get(key)
@@ -62,19 +81,14 @@ def load_run(path):
     offset = stand.get("offset", 0.0)
     if not (isinstance(offset, (int, float)) and math.isfinite(offset)):
         _fail(path, f"[stand] offset = {offset!r}: must be a number (m)")
-    fr = run.get("friction", "none")
-    try:
-        friction = (Friction(0.0) if fr == "none" else friction_preset(fr) if isinstance(fr, str)
-                    else Friction(**fr))
-    except (TypeError, ValueError) as e:
-        _fail(path, f"[run] friction = {fr!r}: {e}")
+    friction = _friction(path, run)
     state = run.get("state")
     if state is not None and not (isinstance(state, str) and state.endswith(".npz")):
         _fail(path, f"[run] state = {state!r}: must be a file name ending in .npz")
     spring = load_spring(path.parent / run["spring"])
     return dict(kind="stand", spring=spring, friction=friction, out=run.get("out", "runs/" + path.stem),
                 amplitude=float(stand["amplitude"]), frequency=float(stand["frequency"]), cycles=cycles,
-                offset=float(offset), state=None if state is None else path.parent / state)
+                offset=float(offset), state=None if state is None else path.parent / state, tables=data)
 
 
 def preload_for(cfg):
