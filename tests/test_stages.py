@@ -208,3 +208,16 @@ def test_run_file_state_is_saved_then_reused_and_recomputed_when_it_does_not_mat
         with pytest.raises(ValueError) as err:
             load_run(run)
         assert str(run) in str(err.value) and message in str(err.value)
+
+
+def test_stand_benchmark_reuses_the_saved_preload_and_counts_the_steps(stand_preloaded, tmp_path):
+    """Wiring of ``bench --stand`` (no timing asserted): preload from the file, the requested stretch run."""
+    from taichi_leaf.bench import stand_benchmark
+
+    path = stages.save_stage(stand_preloaded, tmp_path / "pre.npz")
+    r = stand_benchmark(MESHES / "stand_small.toml", frequency=20.0, amplitude=1e-3, offset=1e-3, simulated_s=2e-3,
+                        state=path)
+    assert r["preload_reused"] and not r["mass_scaling"] and r["added_mass_kg"] == 0.0
+    assert r["steps"] == round(2e-3 / r["dt_s"]) and r["elements"] == stand_preloaded.state.n_elements
+    assert r["element_cycles_per_s"] == pytest.approx(r["steps_per_s"] * r["elements"])
+    assert r["wall_s_per_simulated_s"] == pytest.approx(r["wall_s"] / 2e-3)
