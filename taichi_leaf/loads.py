@@ -48,7 +48,7 @@ class Curve:
         t = np.linspace(0, cycles / frequency, int(cycles * points_per_cycle) + 1)
         return Curve(tuple(t), tuple(offset + amplitude * np.sin(2 * np.pi * frequency * t)))
 
-    def table(self, n_max=20001):
+    def table(self, n_max=400001):
         """(t0, dt_table, values) of a uniform resampling for the kernels."""
         t = np.asarray(self.times)
         if len(t) == 1:

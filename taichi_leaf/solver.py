@@ -631,10 +631,10 @@ def spring_damper(st: ti.template(), s, t, dt):
 
 
 @ti.func
-def bodies_step(st: ti.template(), scatter: ti.template(), t, dt, alpha):
-    """Rigid bodies from t to t + dt: forces of their linked nodes, own forces and spring-dampers, then
-    the central-difference update (the linked nodes take the new velocity in node_update). Work, in
-    sums[N_SUMS:]: spring-damper and body damping dissipation, road input, own forces."""
+def body_forces(st: ti.template(), scatter: ti.template(), t, dt, commit):
+    """Net force on every rigid body at time t into rb[:, 2]: its linked nodes' external minus internal
+    forces, its own forces and the spring-dampers. commit = 1 (in a step) accumulates their work in
+    sums[N_SUMS:]: spring-damper dissipation, road input."""
     for b in range(st.rb.shape[0]):
         st.rb[b][2] = body_own_force(st, b, t)
     for k in range(st.link.shape[0]):
@@ -648,11 +648,19 @@ def bodies_step(st: ti.template(), scatter: ti.template(), t, dt, alpha):
             st.rb[b][2] += P
         if a >= 0:
             st.rb[a][2] -= P
-        st.sums[N_SUMS + 0] += st.sd[s][3] * (vb - va) ** 2 * dt
-        if a == -2:
-            st.sums[N_SUMS + 1] += P * va * dt
-        if b == -2:
-            st.sums[N_SUMS + 1] -= P * vb * dt
+        if commit:
+            st.sums[N_SUMS + 0] += st.sd[s][3] * (vb - va) ** 2 * dt
+            if a == -2:
+                st.sums[N_SUMS + 1] += P * va * dt
+            if b == -2:
+                st.sums[N_SUMS + 1] -= P * vb * dt
+
+
+@ti.func
+def bodies_step(st: ti.template(), scatter: ti.template(), t, dt, alpha):
+    """Rigid bodies from t to t + dt: body_forces, then the central-difference update (the linked nodes
+    take the new velocity in node_update); body damping and own-force work into sums[N_SUMS:]."""
+    body_forces(st, scatter, t, dt, 1)
     h = 0.5 * alpha * dt
     for b in range(st.rb.shape[0]):
         vo = st.rb[b][1]
@@ -830,6 +838,7 @@ def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f
         st.sums[8] += contact_energy(st, k)
         st.sums[9] += st.sl_wfric[k]
         st.sums[10] += st.sl_wdamp[k]
+    body_forces(st, scatter, t, dt, 0)   # before the node loop clears the scatter buffer
     for i in range(st.x.shape[0]):
         fint = node_force(st, scatter, i)
         mi = st.m[i]
@@ -849,9 +858,10 @@ def _sample(st: Pack, scatter: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f
         u = st.x[i] - st.X[i]
         st.sums[6] += u.dot(fint)
         st.sums[7] += mi * u.dot(u)
-    for b in range(st.rb.shape[0]):
-        st.sums[13] += 0.5 * st.rb_par[b][0] * st.rb[b][1] ** 2
-        st.sums[11] += st.rb[b][2] ** 2      # a body's net force (last step) is out of balance too
+    for b in range(st.rb.shape[0]):   # full-step velocity v_n = v_{n-1/2} + dt/2 a_n, as for the nodes
+        vb = st.rb[b][1] + 0.5 * dt * (st.rb[b][2] / st.rb_par[b][4] - alpha * st.rb[b][1])
+        st.sums[13] += 0.5 * st.rb_par[b][0] * vb ** 2
+        st.sums[11] += st.rb[b][2] ** 2      # a body's net force is out of balance too
     for s in range(st.sd.shape[0]):
         _, _, _, _, _, d = spring_damper(st, s, t, dt)
         st.sums[14] += 0.5 * st.sd[s][2] * d ** 2 - st.sd[s][4] * d

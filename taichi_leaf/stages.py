@@ -72,7 +72,11 @@ def spring_mesh(spring):
         q = p[ids][:, [0, 2]] - p[ids][:, [0, 2]].mean(axis=0)
         axis = np.linalg.svd(q, full_matrices=False)[2][0]      # across the thickness, in the x-z plane
         d = np.abs(q @ axis)
-        mesh.node_sets[f"{eye}_pin"] = ids[d <= d.min() + 1e-6 * spring.leaves[0].thickness]
+        pin = d <= d.min() + 1e-6 * spring.leaves[0].thickness
+        if spring.n_thickness % 2:   # no node line on the mid-surface: the upper of the two nearest lines
+            z = p[ids, 2]
+            pin &= z >= z[pin].max() - 1e-6 * spring.leaves[0].thickness
+        mesh.node_sets[f"{eye}_pin"] = ids[pin]
     for side in ("clamp_top", "clamp_bottom"):
         ids = mesh.node_sets[side]
         xs = np.round(p[ids, 0] / h, 6)

@@ -12,6 +12,7 @@ the road under the tyre). Stage 3 starts in equilibrium: the tyre's preload is t
 seat spring's the seat's weight, and the eye reactions of stage 2 equal the weight of body and seat.
 """
 
+import dataclasses
 import json
 import math
 import time
@@ -64,8 +65,9 @@ def static_load(pre, vehicle=Vehicle(), friction=None, t_ramp=None, tol=1e-7, fo
     The body is held (eye pins fixed in z); the axle is a massless plate on the clamp stations pushed up
     by the tyre's static force less the axle's weight, g (m_spring + m_body + m_seat), both ramped in
     smoothly over t_ramp (default: that of the preload). Report: static deflection (axle travel),
-    eye reaction (= the weight of body and seat at equilibrium), clamp force, residuals, the peak von
-    Mises stress and where it is (leaf, x), wall time.
+    eye reaction (= the weight of body and seat at equilibrium), the eye force the preload left
+    (its clamp closes the gaps with the eyes held), the secant rate between the two, residuals, the peak
+    von Mises stress and where it is (leaf, x), wall time.
     """
     friction = pre.friction if friction is None else friction
     mesh = pre.state.mesh
@@ -79,17 +81,23 @@ def static_load(pre, vehicle=Vehicle(), friction=None, t_ramp=None, tol=1e-7, fo
     st = State(mesh, pre.spring.material, loads, pre.solver,
                contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
     st.continue_from(pre.state)
+    eye0 = _eye_force(st)
     t0 = time.perf_counter()
     e = relax(st, tol=tol, force_tol=force_tol, max_steps=max_steps)
-    eye = float(-(st.reaction("eye_front_pin")[2] + st.reaction("eye_rear_pin")[2]))
+    eye = _eye_force(st)
     report = dict(static_deflection_m=st.bodies()["axle"]["u"], eye_reaction_N=eye,
                   body_and_seat_weight_N=GRAVITY * (vehicle.body_mass + vehicle.seat_and_driver_mass),
                   spring_weight_N=w_spring, axle_lift_N=lift,
-                  secant_rate_N_m=eye / st.bodies()["axle"]["u"],
+                  preload_eye_force_N=eye0, secant_rate_N_m=(eye - eye0) / st.bodies()["axle"]["u"],
                   residual_kinetic_ratio=e["residual_kinetic_ratio"],
                   residual_force_ratio=e["residual_force_ratio"], steps=st.step, wall_s=time.perf_counter() - t0,
                   peak_stress=peak_stress(st, pre.spring))
     return Loaded(st, report, pre, vehicle, friction)
+
+
+def _eye_force(st):
+    """Downward force (N) of the eye pins on the spring (the body's weight at the static equilibrium)."""
+    return float(-(st.reaction("eye_front_pin")[2] + st.reaction("eye_rear_pin")[2]))
 
 
 def peak_stress(st, spring):
@@ -110,10 +118,15 @@ def peak_stress(st, spring):
     return dict(top, per_leaf=per_leaf, nodal_max_Pa=float(nodal.max()))
 
 
+ROAD_TABLE_HZ = 10000.0
+
+
 def road_curve(road, fade=0.5):
     """The road under the tyre as a load Curve (m, from its start), faded in over ``fade`` s with a smooth
-    ramp (a step in elevation or slope would kick the axle). Returns (Curve, time_s, road_m)."""
-    time_s, _, z = road.profile()
+    ramp (a step in elevation or slope would kick the axle). The profile is sampled at ROAD_TABLE_HZ (the
+    same harmonics and phases as at road.fs): the tyre damper sees the slope of the piecewise-linear table,
+    whose steps at 1 kHz put broadband force noise on the axle. Returns (Curve, time_s, road_m)."""
+    time_s, _, z = dataclasses.replace(road, fs=max(road.fs, ROAD_TABLE_HZ)).profile()
     if not 0 <= fade < road.duration:
         raise ValueError(f"fade={fade!r}: must lie in [0, road duration {road.duration} s)")
     w = np.ones_like(time_s) if fade == 0 else np.clip(time_s / fade, 0, 1)

@@ -1,0 +1,196 @@
+"""Rigid bodies, spring-dampers and the road in the solver; stage 2 and the road run (taichi_leaf.vehicle).
+
+Figures are printed with ``-s``.
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from taichi_leaf import linear_model as lm
+from taichi_leaf import loads as L
+from taichi_leaf import mesh, stages, vehicle
+from taichi_leaf.comfort import weighted_rms
+from taichi_leaf.config import Material, Solver
+from taichi_leaf.road import Road
+from taichi_leaf.solver import State
+from taichi_leaf.spring import load_spring
+
+MESHES = Path(__file__).resolve().parents[1] / "meshes"
+
+
+def _upward_crossings(t, u):
+    """Times where u crosses zero upwards, linearly interpolated between samples."""
+    k = np.where((u[:-1] < 0) & (u[1:] >= 0))[0]
+    return t[k] - u[k] * (t[k + 1] - t[k]) / (u[k + 1] - u[k])
+
+
+def test_rigid_body_at_the_end_of_a_bar_oscillates_at_the_exact_frequency():
+    """A steel bar (nu = 0: no lateral coupling) fixed at x = 0 carries a 5 kg body at x = L, linked to its
+    end face. Exact first mode: beta L tan(beta L) = m_bar / M, omega = beta c. The bar starts in that mode
+    shape, so the body's period is the mode's. Tolerance 0.3 %: 40 elements along the bar and central
+    differences are ~0.05 % off; the rest is the sampling of the zero crossings."""
+    mat = Material(nu=0.0)
+    length, a, M = 1.0, 0.02, 5.0
+    m = mesh.box_mesh(length, a, a, 40, 1, 1)
+    st = State(m, mat, [L.Fixed("x0", "x"), L.Fixed("all", "yz"), L.RigidBody("tip", M, ("x1",), "x")],
+               Solver(energy_every=5))
+    r = mat.rho * length * a * a / M
+    bl = brentq(lambda z: z * math.tan(z) - r, 1e-6, math.pi / 2 - 1e-9)
+    period = 2 * math.pi * length / (bl * math.sqrt(mat.E / mat.rho))
+    v0 = 0.1
+    v = np.zeros((m.n_nodes, 3))
+    v[:, 0] = v0 * np.sin(bl * m.points[:, 0] / length) / math.sin(bl)
+    st.set_velocities(v)
+    rb = st.rb.to_numpy()
+    rb[0, 1] = v0
+    st.rb.from_numpy(rb)
+    e0 = st.energies()
+    t, u = [], []
+    while st.time < 3.2 * period:
+        st.advance(5)
+        t.append(st.time)
+        u.append(st.bodies()["tip"]["u"])
+    zc = _upward_crossings(np.array(t), np.array(u))
+    e = st.energies()
+    sim = float(np.mean(np.diff(zc)))
+    print(f"\nbar + end body: period {sim * 1e3:.5f} ms, exact {period * 1e3:.5f} ms ({sim / period - 1:+.3%}); "
+          f"energy balance error {e['balance_error_J'] / e0['kinetic_J']:+.2e} of the initial kinetic energy")
+    assert abs(sim / period - 1) < 3e-3
+    assert abs(e["balance_error_J"]) < 1e-3 * e0["kinetic_J"]
+
+
+def test_spring_damper_chain_on_a_road_equals_the_linear_model():
+    """The paper's 3-DOF suspension built only from rigid bodies and spring-dampers (leaf spring = a linear
+    spring of 212 kN/m) on an ISO 8608 class-C road, against linear_model.simulate (exact matrix
+    exponential). The FE part is a fixed dummy block. Seat acceleration within 0.5 % RMS of the signal:
+    central differences at dt = 1e-5 s are far more accurate; the rest is the road's 1 ms table."""
+    veh = lm.Vehicle(spring_mass=0.0)
+    k_leaf = lm.DEFAULT_SPRING_RATE
+    block = mesh.box_mesh(0.1, 0.1, 0.1, 1, 1, 1)
+    road = Road("C", 20.0, 2.0, seed=3)
+    curve, time_s, z_r = vehicle.road_curve(road, fade=0.3)
+    time_s, z_r = time_s[::10], z_r[::10]     # 1 kHz for the reference
+    g = lm.GRAVITY
+    w_total = g * (veh.axle_mass_with_wheels + veh.body_mass + veh.seat_and_driver_mass)
+    loads = [L.Fixed("all"), L.Gravity(),
+             L.RigidBody("axle", veh.axle_mass_with_wheels), L.RigidBody("body", veh.body_mass),
+             L.RigidBody("seat", veh.seat_and_driver_mass),
+             L.SpringDamper("road", "axle", veh.tyre_radial_stiffness_kt, veh.tyre_damping_ct, preload=w_total),
+             L.SpringDamper("axle", "body", k_leaf, veh.suspension_damping_c,
+                            preload=g * (veh.body_mass + veh.seat_and_driver_mass)),
+             L.SpringDamper("body", "seat", veh.seat_stiffness_ks, veh.seat_damping_cs,
+                            preload=g * veh.seat_and_driver_mass),
+             L.RoadInput(curve)]
+    st = State(block, Material(), loads, Solver(dt=1e-5))
+    t, acc = [], []
+    v_prev, n = 0.0, 50
+    while st.time < road.duration - 1e-9:
+        st.advance(n)
+        v = st.bodies()["seat"]["v"]
+        t.append(st.time - n * st.dt / 2)
+        acc.append((v - v_prev) / (n * st.dt))
+        v_prev = v
+    ref = lm.simulate(time_s, z_r, veh, k_leaf)
+    ref_acc = np.interp(t, time_s, ref["acc_seat"])
+    err = np.sqrt(np.mean((np.array(acc) - ref_acc) ** 2)) / np.sqrt(np.mean(ref_acc ** 2))
+    e = st.energies()
+    print(f"\n3-DOF from rigid bodies vs linear model: seat acceleration RMS error {err:.2e} of its RMS; "
+          f"energy balance {e['balance_error_J']:.3g} J of {e['external_work_J']:.4g} J input")
+    assert err < 5e-3
+    assert abs(e["balance_error_J"]) < 1e-3 * abs(e["external_work_J"])
+
+
+# --- the FE spring in the vehicle -------------------------------------------------------------------
+# The small stand spring with one element through the thickness (dt 1.5 us) and a vehicle scaled to it:
+# its rate (~5 MN/m) is 25 x a truck spring's, so masses and stiffnesses are chosen for ~1 mm static
+# deflection with the body mode near 16 Hz, inside the comfort band.
+TEST_VEHICLE = lm.Vehicle(body_mass=500.0, axle_mass_with_wheels=50.0, spring_mass=0.0, seat_and_driver_mass=50.0,
+                          tyre_radial_stiffness_kt=5e6, tyre_damping_ct=2000.0, suspension_damping_c=8000.0,
+                          seat_stiffness_ks=2e5, seat_damping_cs=800.0)
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    spring = dataclasses.replace(load_spring(MESHES / "stand_small.toml"), n_thickness=1)
+    return vehicle.static_load(stages.preload(spring), TEST_VEHICLE)
+
+
+def test_static_load_carries_body_and_seat(loaded):
+    """At equilibrium the eyes carry exactly the weight of body and seat: within 0.2 % (the relaxation's
+    residual force criterion, 1e-5 of the internal forces, leaves a few N of the prestressed stack's kN)."""
+    r = loaded.report
+    print(f"\nstatic load: deflection {r['static_deflection_m'] * 1e3:.4f} mm, eye reaction {r['eye_reaction_N']:.2f} N "
+          f"(body + seat {r['body_and_seat_weight_N']:.2f} N), secant rate {r['secant_rate_N_m'] / 1e3:.0f} kN/m, "
+          f"kinetic / strain {r['residual_kinetic_ratio']:.2g}; peak von Mises {r['peak_stress']['von_mises_Pa'] / 1e6:.1f} "
+          f"MPa in leaf {r['peak_stress']['leaf']} at x = {r['peak_stress']['x_m']:.3f} m")
+    assert r["residual_kinetic_ratio"] < 1e-6
+    assert abs(r["eye_reaction_N"] / r["body_and_seat_weight_N"] - 1) < 2e-3
+    assert r["static_deflection_m"] > 0
+
+
+@pytest.fixture(scope="module")
+def road_result(loaded, tmp_path_factory):
+    out = tmp_path_factory.mktemp("road")
+    rep = vehicle.road_run(loaded, Road("C", 20.0, 3.0, seed=1), out_dir=out, progress=False)
+    return rep, out, loaded
+
+
+def test_frictionless_fe_road_run_agrees_with_the_linear_model(road_result):
+    """Friction off: the FE spring in the vehicle against the linear model with the FE spring's static
+    (secant) rate and its mass half on the axle, on the same faded-in road: Wk-weighted seat RMS within 5 %
+    and transmissibility T within 10 % (the issue's bounds; the FE spring's own modes and the mass split
+    are what may differ)."""
+    rep, _, loaded = road_result
+    sig = rep["signals"]
+    spring_mass = loaded.state.physical_mass
+    veh = dataclasses.replace(TEST_VEHICLE, spring_mass=spring_mass)
+    _, time_s, z_r = vehicle.road_curve(Road("C", 20.0, 3.0, seed=1), fade=0.5)
+    ref = lm.simulate(time_s, z_r, veh, loaded.report["secant_rate_N_m"])
+    keep = sig["time_s"] >= rep["t_skip_s"]
+    fs = 1.0 / np.mean(np.diff(sig["time_s"]))
+    aw_fe = weighted_rms(sig["acc_seat"][keep], fs)
+    ref_seat = np.interp(sig["time_s"], time_s, ref["acc_seat"])[keep]
+    aw_lin = weighted_rms(ref_seat, fs)
+    T_fe = rep["comfort"]["T_ratio"]
+    T_lin = np.sqrt(np.mean(np.interp(sig["time_s"], time_s, ref["acc_body"])[keep] ** 2)
+                    / np.mean(np.interp(sig["time_s"], time_s, ref["acc_axle"])[keep] ** 2))
+    print(f"\nFE vs linear (frictionless, class C, 3 s): a_w seat {aw_fe:.4f} vs {aw_lin:.4f} m/s^2 "
+          f"({aw_fe / aw_lin - 1:+.2%}), T {T_fe:.4f} vs {T_lin:.4f} ({T_fe / T_lin - 1:+.2%}); "
+          f"RTF {rep['real_time_factor']:.3f}, dt {rep['dt_s']:.3g} s")
+    assert abs(aw_fe / aw_lin - 1) < 0.05
+    assert abs(T_fe / T_lin - 1) < 0.10
+
+
+def test_road_run_energy_balance_and_outputs(road_result):
+    """The coupled run conserves energy: balance error below 0.5 % of the road's and gravity's work; the
+    signals CSV reads back with the comfort reader and gives the report's A(8)."""
+    from taichi_leaf.comfort import comfort_metrics, read_signals_csv
+
+    rep, out, _ = road_result
+    e = np.genfromtxt(out / "energy.csv", delimiter=",", names=True)
+    work = np.abs(e["external_work_J"]).max()
+    print(f"\nroad run energy: balance error {e['balance_error_J'][-1]:.3g} J of {work:.4g} J work")
+    assert abs(e["balance_error_J"]).max() < 5e-3 * work
+    cols = read_signals_csv(out / "signals.csv")
+    keep = cols["time_s"] >= rep["t_skip_s"]
+    again = comfort_metrics(cols["time_s"][keep], cols["acc_axle"][keep], cols["acc_body"][keep], cols["acc_seat"][keep])
+    assert again["A8_m_s2"] == pytest.approx(rep["comfort"]["A8_m_s2"], rel=1e-9)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (L.RigidBody("axle", 1.0, ("nope",)), "nope"),
+    (L.SpringDamper("axle", "moon", 1.0), "moon"),
+    (L.SpringDamper("road", "axle", 1.0), "RoadInput"),
+    (L.RigidBody("ground", 1.0), "ground"),
+    (L.RigidBody("axle", -1.0), "mass"),
+])
+def test_bad_vehicle_loads_are_named(bad, match):
+    m = mesh.box_mesh(0.1, 0.1, 0.01, 1, 1, 1)
+    loads = [L.Fixed("all"), bad] + ([L.RigidBody("axle", 1.0)] if isinstance(bad, L.SpringDamper) else [])
+    with pytest.raises(ValueError, match=match):
+        State(m, Material(), loads)
