@@ -156,20 +156,20 @@ def cmd_synth(args):
     if args.effect:
         effect(args.effect)                     # an unknown name fails before the kernels compile
     _init(args)
-    out, _ = synthesize(args.run_file, args.out, args.effect, dict(args.param), noise=args.noise,
-                        lowpass_hz=args.lowpass, sample_rate=args.sample_rate, seed=args.seed)
+    out, model = synthesize(args.run_file, args.out, args.effect, dict(args.param), noise=args.noise,
+                            lowpass_hz=args.lowpass, sample_rate=args.sample_rate, seed=args.seed)
     print(f"{out}: experiment.toml, data.csv, truth.json ({args.effect or 'baseline'} {dict(args.param)}, "
-          f"noise {args.noise}, low-pass {args.lowpass} Hz)")
+          f"noise {args.noise}, low-pass {model.exp.lowpass} Hz, {model.fs:g} Hz)")
     return 0
 
 
 def cmd_diagnose(args):
     """Diagnose a measured folder (experiment.toml + data.csv): the missing effect, calibrated, held out."""
-    from .diagnose import ROAD_MESSAGE, diagnose, load_experiment
+    from .diagnose import diagnose, load_experiment, road_message
 
     exp = load_experiment(args.measured)          # checked before any kernel runs
     if exp.kind == "road":
-        raise ValueError(f"{exp.path}: {ROAD_MESSAGE}")
+        raise ValueError(f"{exp.path}: {road_message()}")
     _init(args)
     r = diagnose(exp, args.out)
     fr = r["forward_runs"]

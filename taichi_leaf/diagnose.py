@@ -57,6 +57,14 @@ EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", 
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
 METRIC = "nrmse_force: RMS of the force residual / range of the measured force, over the window"
 ROAD_MESSAGE = "road diagnosis needs the vehicle coupling (issue #5), not available yet"
+ROAD_NOT_WIRED = ("road diagnosis: the vehicle coupling (taichi_leaf.vehicle.road_run) exists, but the diagnosis "
+                  "runs stand records only so far (road records: format checked, forward model not wired)")
+
+
+def road_message():
+    """Why a road record cannot be diagnosed (yet): the coupling is missing, or not wired to the diagnosis."""
+    from . import vehicle
+    return ROAD_NOT_WIRED if hasattr(vehicle, "road_run") else ROAD_MESSAGE
 
 
 @dataclass
@@ -465,7 +473,7 @@ def diagnose(measured, out=None, model=None, progress=print):
     Returns the report dict."""
     exp = measured if isinstance(measured, Experiment) else load_experiment(measured)
     if exp.kind == "road":
-        raise ValueError(f"{exp.path}: {ROAD_MESSAGE}")
+        raise ValueError(f"{exp.path}: {road_message()}")
     t0 = time.perf_counter()
     times = exp.data["time_s"]
     if model is None:
@@ -616,7 +624,7 @@ def synthesize(run_file, out, effect=None, params=None, noise=0.0, lowpass_hz=No
     never read by diagnose). Returns (out, StandModel)."""
     exp = load_experiment(run_file, read_data=False)
     if exp.kind != "stand":
-        raise ValueError(f"{exp.path}: synthetic data for kind {exp.kind!r}: {ROAD_MESSAGE}")
+        raise ValueError(f"{exp.path}: synthetic data for kind {exp.kind!r}: {road_message()}")
     if noise is None or not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise = {noise!r}: must be >= 0 (fraction of the channel's range)")
     params = dict(params or {})

@@ -9,7 +9,9 @@ StandModel (same baseline and excitation), so its preloads and runs are simulate
 the figures.
 """
 
+import importlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -167,7 +169,10 @@ def test_missing_or_malformed_experiment_and_road_kind(tmp_path):
                 columns=lambda c: {"time_s": c["time_s"], "road_m": 0 * c["time_s"], "acc_axle": 0 * c["time_s"],
                                    "acc_body": 0 * c["time_s"], "acc_seat": 0 * c["time_s"]})
     assert dg.load_experiment(d).kind == "road"              # the format accepts road records
-    with pytest.raises(ValueError, match="road diagnosis needs the vehicle coupling"):
+    why = dg.road_message()          # the coupling missing, or there but not wired to the diagnosis
+    assert why == (dg.ROAD_NOT_WIRED if hasattr(importlib.import_module("taichi_leaf.vehicle"), "road_run")
+                   else dg.ROAD_MESSAGE)
+    with pytest.raises(ValueError, match=re.escape(why)):
         dg.diagnose(d)
     assert main(["diagnose", str(d), "--out", str(tmp_path / "o")]) == 2
     with pytest.raises(ValueError, match="unknown effect 'dry_friction'"):
