@@ -55,10 +55,57 @@ def cmd_demo(args):
     return 0
 
 
-def cmd_run(args):
-    """Run a simulation described by a run file (stand test: preload, then clamp cycles)."""
-    from .experiment import load_run, run_stand
+def _run_kind(path):
+    """[run] kind of a run file (None if unreadable: load_run then reports what is wrong)."""
+    from .spring import tomllib
+    try:
+        return tomllib.loads(Path(path).read_text()).get("run", {}).get("kind")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
 
+
+def cmd_study(args):
+    """The paper's Table 5: 3 surface conditions x 3 road classes at 20 m/s, in parallel processes."""
+    from .study import study
+
+    duration = 2.5 if args.quick and args.duration is None else (args.duration or 20.0)
+    frictions, classes = args.frictions.split(","), args.classes.split(",")
+    print(f"study: {args.spring}, {len(frictions)} x {len(classes)} cases, {duration} s of road each at 20 m/s, "
+          f"{args.jobs} processes; files in {args.out}", flush=True)
+    rows = study(args.spring, args.out, duration=duration, seed=args.seed, jobs=args.jobs, arch=args.arch,
+                 fade=args.fade, skip=args.skip, frictions=frictions, classes=classes)
+    print(Path(args.out, "table5.md").read_text())
+    rtf = sorted(r["real_time_factor"] for r in rows)
+    print(f"real-time factor of the road runs: median {rtf[len(rtf) // 2]:.3f} (min {rtf[0]:.3f}, max {rtf[-1]:.3f})")
+    try:
+        from viz.study import figures
+    except ImportError as e:
+        print(f"figures skipped: {e} (pip install 'taichi-leaf[viz]')")
+        return 0
+    made = figures(args.out)
+    print("figures: " + ", ".join(str(p) for p in made))
+    if not any(p.name.startswith("fig10") for p in made):
+        print("fig10 (one-third octaves) skipped: the metric window is too short for the 0.5 Hz band "
+              "(see cases/*/report.json comfort.skipped); use a longer --duration")
+    return 0
+
+
+def cmd_run(args):
+    """Run a simulation described by a run file (stand test, or road run: preload, static load, road)."""
+    from .experiment import load_run, run_stand
+    from .study import load_road_run, run_road
+
+    if _run_kind(args.run_file) == "road":
+        cfg = load_road_run(args.run_file)      # checked before any kernel runs
+        _init(args)
+        rep = run_road(cfg, out=args.out)
+        c = rep["comfort"]
+        print(f"{cfg['spring'].name}, friction {rep['friction']}, class {cfg['road'].road_class} at "
+              f"{cfg['road'].speed} m/s for {rep['simulated_s']:.3g} s: A(8) {c['A8_m_s2']:.3f} m/s^2, T "
+              f"{c['T_percent']:.1f} %, E {c['E_dB']:.1f} dB; static deflection "
+              f"{rep['static']['static_deflection_m'] * 1e3:.1f} mm; real-time factor {rep['real_time_factor']:.3f}; "
+              f"files in {args.out or cfg['out']}")
+        return 0
     cfg = load_run(args.run_file)       # checked before any kernel runs
     _init(args)
     report = run_stand(cfg, out=args.out)
@@ -215,6 +262,19 @@ def build_parser():
     p.add_argument("run_file")
     p.add_argument("--out", default=None, help="output folder (default: [run] out of the file)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("study", help=cmd_study.__doc__)
+    p.add_argument("--spring", default=str(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"))
+    p.add_argument("--out", default="runs/study")
+    p.add_argument("--quick", action="store_true", help="short road sections (2.5 s) for a first look")
+    p.add_argument("--duration", type=float, default=None, help="s of road per case (default 20)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--jobs", type=int, default=2, help="parallel processes")
+    p.add_argument("--fade", type=float, default=0.5, help="s, road fade-in")
+    p.add_argument("--skip", type=float, default=None, help="s left out of the metrics (default fade + 0.5)")
+    p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease")
+    p.add_argument("--classes", default="A,B,C")
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("bench", help="element-cycles/s of the kernels against the numpy baseline")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])

@@ -457,7 +457,7 @@ def run(st, duration, out_dir=None, vtu_every=None, progress=True, on_sample=Non
         csv = CSVAppender(out / "energy.csv", ENERGY_COLUMNS)
         if vtu_every:
             vtu = VTUSeries(out / "vtu", st.mesh.points, st.mesh.hexes)
-    bar = tqdm(total=n_total, desc=label, unit="step", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=n_total, desc=label, unit="step", disable=not progress, dynamic_ncols=True, mininterval=1.0)
     status, done, samples, peak = "done", 0, 0, 0.0
     e = st.energies()
 

@@ -166,14 +166,15 @@ def _acceleration(time_s, velocity, decimate):
 
 
 def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4, fade=0.5, t_skip=None,
-             vtu_every=None, progress=True, label="road", exposure_h=8.0):
+             vtu_every=None, progress=True, label="road", exposure_h=8.0, on_sample=None):
     """Stage 3: the vehicle on the road (a ``road.Road``) from the static equilibrium of ``loaded``.
 
     Velocities of axle, body and seat are sampled at fs * oversample; accelerations are their
     differences, anti-alias filtered down to fs. Comfort metrics (ISO 2631-1, ``comfort_metrics``) skip
     the first t_skip s (default: the fade-in plus 0.5 s). Writes into ``out_dir`` (if given):
     signals.csv (SIGNAL_COLUMNS at fs), energy.csv, vtu/ (every ``vtu_every`` energy samples) and
-    report.json. Returns the report dict (with the signals under 'signals').
+    report.json; on_sample(st, energies) is called at every sample. Returns the report dict (with the
+    signals under 'signals').
     """
     friction = loaded.friction if friction is None else friction
     pre = loaded.preloaded
@@ -195,6 +196,8 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
         b = st.bodies()
         rows.append((st.step, st.time, b["axle"]["u"], b["body"]["u"], b["seat"]["u"], b["axle"]["v"], b["body"]["v"],
                      b["seat"]["v"], e["friction_J"]))
+        if on_sample:
+            on_sample(st, e)
 
     sample(st, st.energies())
     t0 = time.perf_counter()

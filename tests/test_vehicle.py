@@ -194,3 +194,46 @@ def test_bad_vehicle_loads_are_named(bad, match):
     loads = [L.Fixed("all"), bad] + ([L.RigidBody("axle", 1.0)] if isinstance(bad, L.SpringDamper) else [])
     with pytest.raises(ValueError, match=match):
         State(m, Material(), loads)
+
+
+def test_cli_road_run_file_and_study(tmp_path):
+    """`taichi-leaf run ROAD.toml` and `taichi-leaf study` on the small stand spring (one element through the
+    thickness, a light vehicle), short roads: files, table beside the paper's, exit codes; bad input first."""
+    import json
+
+    from taichi_leaf.cli import main
+
+    run_file = tmp_path / "road.toml"
+    run_file.write_text(f'''[run]
+kind = "road"
+spring = "{(MESHES / 'stand_small.toml').as_posix()}"
+friction = "dry_clean"
+[road]
+class = "B"
+duration = 1.3
+fade = 0.1
+skip = 0.3
+[mesh]
+through_thickness = 1
+[vehicle]
+body_mass = 300.0
+''')
+    assert main(["run", str(run_file), "--out", str(tmp_path / "road")]) == 0
+    rep = json.loads((tmp_path / "road" / "report.json").read_text())
+    assert rep["comfort"]["A8_m_s2"] > 0 and rep["friction_J"] > 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(run_file.read_text().replace("class = \"B\"", "class = \"Z\""))
+    assert main(["run", str(bad)]) == 2
+    bad.write_text(run_file.read_text().replace("[vehicle]", "[vehicel]"))
+    assert main(["run", str(bad)]) == 2
+    assert main(["study", "--spring", str(MESHES / "stand_small.toml"), "--out", str(tmp_path / "s"),
+                 "--frictions", "nonsense", "--classes", "A"]) == 2
+    out = tmp_path / "study"
+    assert main(["study", "--spring", str(MESHES / "stand_small.toml"), "--out", str(out), "--frictions",
+                 "dry_clean", "--classes", "A", "--duration", "1.3", "--fade", "0.1", "--skip", "0.3",
+                 "--jobs", "1"]) == 0
+    table = (out / "table5.md").read_text()
+    assert "| dry_clean | A |" in table and "0.276" in table       # ours beside the paper's 0.276
+    for name in ("table5.csv", "study.json", "cases/dry_clean_A/signals.csv", "fig7_displacements.png",
+                 "fig9_A8.png"):
+        assert (out / name).exists(), name

@@ -1,0 +1,243 @@
+"""Road runs from run files and the paper's Table 5 study (3 surface conditions x 3 road classes).
+
+A road run file (``taichi-leaf run ROAD.toml``)::
+
+    [run]
+    kind = "road"
+    spring = "default_7leaf.toml"    # relative to this file
+    friction = "rusty_dry"           # a Table 2 preset, "none", or {mu_s, mu_k, gamma}
+    out = "runs/road"
+
+    [road]
+    class = "A"                      # ISO 8608 A..H
+    speed = 20.0                     # m/s
+    duration = 20.0                  # s
+    seed = 1
+    fade = 0.5                       # s, smooth fade-in of the road
+    skip = 1.0                       # s, left out of the comfort metrics (default fade + 0.5)
+
+    [mesh]                           # optional: the spring's discretisation for this run
+    element_length = 0.05
+    through_thickness = 1
+    across_width = 1
+
+    [vehicle]                        # optional: Table 3 values to change (linear_model.Vehicle fields)
+    body_mass = 1500.0
+
+The study runs every (friction, class) case; each friction's preload and static load are done once by
+the worker process that then drives the three roads. Cases run in parallel processes.
+"""
+
+import dataclasses
+import json
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .linear_model import Vehicle
+from .road import Road
+
+PAPER_TABLE5 = Path(__file__).with_name("data") / "paper_table5_results.csv"
+FRICTIONS = ("dry_clean", "rusty_dry", "graphite_grease")
+CLASSES = ("A", "B", "C")
+SPEED = 20.0
+# The study's discretisation of the default spring: 50 mm elements, one through the thickness (the hex8
+# bends right with one), one across the width: 154 hex8, dt 1.8 us. The 1,740-element file mesh costs ~10x
+# more per simulated second (see the README's road-run figures for the comparison).
+ROAD_MESH = {"element_length": 0.05, "through_thickness": 1, "across_width": 1}
+_MESH_FIELDS = {"element_length": "element_length", "through_thickness": "n_thickness", "across_width": "n_width"}
+ROAD_KEYS = {"class", "speed", "duration", "seed", "fade", "skip"}
+
+
+def remesh(spring, mesh, where="[mesh]"):
+    """The spring with other mesh divisions (keys of ROAD_MESH); the Spring checks the values."""
+    unknown = set(mesh) - set(_MESH_FIELDS)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(_MESH_FIELDS)}")
+    return dataclasses.replace(spring, **{_MESH_FIELDS[k]: v for k, v in mesh.items()})
+
+
+def load_road_run(path):
+    """Read and check a road run file (module docstring); errors name the file and key."""
+    from .experiment import load_run
+
+    path = Path(path)
+    cfg = load_run(path, extra={"road": ROAD_KEYS, "mesh": set(_MESH_FIELDS),
+                                "vehicle": {f.name for f in dataclasses.fields(Vehicle)}}, kinds=("road",))
+    tables = cfg["tables"]
+    road = tables.get("road") or _fail(path, "missing table [road]")
+    try:
+        r = Road(road.get("class", "A"), float(road.get("speed", SPEED)), float(road.get("duration", 20.0)),
+                 int(road.get("seed", 1)))
+    except (TypeError, ValueError) as e:
+        _fail(path, f"[road]: {e}")
+    fade = road.get("fade", 0.5)
+    skip = road.get("skip", None)
+    for key, val in (("fade", fade), ("skip", skip)):
+        if val is not None and not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
+            _fail(path, f"[road] {key} = {val!r}: must be a number >= 0 (s)")
+    try:
+        vehicle = Vehicle(**tables.get("vehicle", {}))
+        spring = remesh(cfg["spring"], tables.get("mesh", {}))
+    except (TypeError, ValueError) as e:
+        _fail(path, f"[vehicle] / [mesh]: {e}")
+    return dict(cfg, road=r, fade=float(fade), skip=skip, vehicle=vehicle, spring=spring)
+
+
+def _fail(path, msg):
+    raise ValueError(f"{path}: {msg}")
+
+
+def run_road(cfg, out=None, progress=True, on_sample=None):
+    """Preload, static load, road: the three stages of one road run file; files in the out folder."""
+    from .stages import preload
+    from .vehicle import road_run, static_load
+
+    out = Path(out or cfg["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    pre = preload(cfg["spring"], friction=cfg["friction"])
+    loaded = static_load(pre, cfg["vehicle"])
+    report = road_run(loaded, cfg["road"], out_dir=out, fade=cfg["fade"], t_skip=cfg["skip"], progress=progress,
+                      label=f"{cfg['friction'].name} {cfg['road'].road_class}", on_sample=on_sample)
+    report["preload"] = pre.report
+    return report
+
+
+# ------------------------------------------------------------------------------------- the study
+
+def _worker_init(arch):
+    import taichi_leaf
+    taichi_leaf.init(arch=arch)
+
+
+def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, queue):
+    """One worker: preload and static load with this friction, then each road class in turn."""
+    from .contact import friction_preset
+    from .spring import load_spring
+    from .stages import preload
+    from .vehicle import road_run, static_load
+
+    spring = remesh(load_spring(spring_path), mesh)
+    friction = friction_preset(friction_name)
+    pre = preload(spring, friction=friction)
+    loaded = static_load(pre, Vehicle())
+    results = []
+    for road_class in classes:
+        case = f"{friction_name}_{road_class}"
+        last = [0.0]
+
+        def tick(st, e, case=case, last=last):
+            if st.time - last[0] >= 0.02 or st.time >= duration - 1e-9:
+                queue.put((case, st.time - last[0]))
+                last[0] = st.time
+
+        rep = road_run(loaded, Road(road_class, SPEED, duration, seed), out_dir=Path(out) / "cases" / case,
+                       fade=fade, t_skip=skip, progress=False, label=case, on_sample=tick)
+        c = rep["comfort"]
+        results.append(dict(surface_condition=friction_name, road_class=road_class, A8_m_s2=c["A8_m_s2"],
+                            T_percent=c["T_percent"], E_dB=c["E_dB"], E_dB_paper_convention=c["E_dB_paper_convention"],
+                            VDV_daily_m_s1_75=c["VDV_daily_m_s1_75"], wall_s=rep["wall_s"],
+                            real_time_factor=rep["real_time_factor"], dt_s=rep["dt_s"], friction_J=rep["friction_J"],
+                            static_deflection_m=loaded.report["static_deflection_m"],
+                            preload_wall_s=pre.report["wall_s"], static_wall_s=loaded.report["wall_s"]))
+    return results
+
+
+def paper_table5():
+    """{(surface_condition, road_class): (A8 m/s^2, T %, E dB as printed)} from the paper's Table 5."""
+    rows = np.genfromtxt(PAPER_TABLE5, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    return {(r["surface_condition"], r["road_class"]): (float(r["A8_m_per_s2"]), float(r["T_percent"]),
+                                                        float(r["E_dB_as_printed"])) for r in rows}
+
+
+def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None, fade=0.5, skip=None,
+          frictions=FRICTIONS, classes=CLASSES, progress=True):
+    """The paper's Table 5: every friction x road class at 20 m/s, one worker process per friction.
+
+    Writes out/cases/<friction>_<class>/ (signals.csv, energy.csv, report.json), out/table5.csv and
+    out/table5.md (ours beside the paper's, with differences), out/study.json and the figures (viz.study).
+    Returns the list of result rows.
+    """
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    if not (duration > 0 and jobs >= 1):
+        raise ValueError(f"duration={duration!r} s and jobs={jobs!r} must be > 0 and >= 1")
+    from .contact import friction_preset
+    for f in frictions:
+        friction_preset(f)                       # unknown names fail here, before any process starts
+    for c in classes:
+        Road(c, SPEED, duration, seed)
+    skip_s = fade + 0.5 if skip is None else skip
+    if not (0 <= fade < duration and 0 <= skip_s <= duration - 1.0):
+        raise ValueError(f"fade={fade!r} s, skip={skip_s!r} s: need 0 <= fade < duration and skip <= duration - 1 s "
+                         f"(duration {duration} s)")
+    mesh = ROAD_MESH if mesh is None else mesh
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = mp.get_context("spawn")     # Taichi's runtime does not survive fork
+    t0 = time.perf_counter()
+    rows = []
+    with ctx.Manager() as manager:
+        queue = manager.Queue()
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+                                 initargs=(arch,)) as pool:
+            futures = [pool.submit(_friction_cases, str(spring_path), mesh, f, tuple(classes), duration, seed,
+                                   str(out), fade, skip, queue) for f in frictions]
+            total_ms = round(1000 * len(frictions) * len(classes) * duration)
+            with tqdm(total=total_ms, unit="ms", desc="study (simulated road time)", disable=not progress,
+                      dynamic_ncols=True, mininterval=1.0) as bar:
+                pending = set(futures)
+                while pending:
+                    while not queue.empty():
+                        case, dt = queue.get()
+                        bar.update(round(1000 * dt))
+                        bar.set_postfix_str(case)
+                    done = {f for f in pending if f.done()}
+                    for f in done:
+                        rows += f.result()      # re-raises a worker's error here
+                    pending -= done
+                    time.sleep(0.2)
+    rows.sort(key=lambda r: (FRICTIONS.index(r["surface_condition"]) if r["surface_condition"] in FRICTIONS else 9,
+                             r["road_class"]))
+    write_tables(rows, out)
+    (out / "study.json").write_text(json.dumps(dict(spring=str(spring_path), mesh=mesh, duration_s=duration,
+                                                    seed=seed, speed_m_s=SPEED, jobs=jobs,
+                                                    wall_s=time.perf_counter() - t0, rows=rows), indent=2))
+    return rows
+
+
+def write_tables(rows, out):
+    """table5.csv and table5.md: our A(8), T, E beside the paper's Table 5 and the differences."""
+    paper = paper_table5()
+    table = []
+    for r in rows:
+        a8, T, E = paper.get((r["surface_condition"], r["road_class"]), (math.nan,) * 3)
+        table.append(dict(surface_condition=r["surface_condition"], road_class=r["road_class"],
+                          A8_m_s2=r["A8_m_s2"], A8_paper=a8, A8_diff_percent=100 * (r["A8_m_s2"] / a8 - 1),
+                          T_percent=r["T_percent"], T_paper=T, T_diff_points=r["T_percent"] - T,
+                          E_dB_paper_convention=r["E_dB_paper_convention"], E_paper=E,
+                          E_diff_dB=r["E_dB_paper_convention"] - E, E_dB=r["E_dB"]))
+    _write_rows_csv(out / "table5.csv", list(table[0]), table)
+    lines = ["| surface | class | A(8) m/s² | paper | diff | T % | paper | diff (points) | E dB (paper conv.) | paper |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for t in table:
+        lines.append(f"| {t['surface_condition']} | {t['road_class']} | {t['A8_m_s2']:.3f} | {t['A8_paper']:.3f} | "
+                     f"{t['A8_diff_percent']:+.1f} % | {t['T_percent']:.1f} | {t['T_paper']:.1f} | "
+                     f"{t['T_diff_points']:+.1f} | {t['E_dB_paper_convention']:.1f} | {t['E_paper']:.1f} |")
+    (out / "table5.md").write_text("\n".join(lines) + "\n")
+    return table
+
+
+def _write_rows_csv(path, names, rows):
+    import csv
+
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, names)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
