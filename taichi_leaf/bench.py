@@ -215,3 +215,37 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
                 steps_per_s=steps / wall, element_cycles_per_s=steps * st.n_elements / wall,
                 cycle_simulated_s=duration, cycle_wall_s_estimate=duration * wall / simulated_s,
                 preload_wall_s=pre.report["wall_s"], preload_reused=reused)
+
+
+def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, road_class="B", friction="dry_clean",
+                   mesh=None, seed=1):
+    """Real-time factor (simulated s / wall s) of the coupled road run on ``spring_file`` with the study's
+    mesh (study.ROAD_MESH unless ``mesh``), Table 3 vehicle, ``duration`` s of road at 20 m/s. Preload and
+    static load are not timed (kernels compile there). With mass_scaling_dt the same road is run a second
+    time with mass scaling: its RTF, added mass and the change of A(8) against the unscaled run."""
+    from .contact import friction_preset
+    from .linear_model import Vehicle
+    from .road import Road
+    from .spring import load_spring
+    from .stages import preload
+    from .study import ROAD_MESH, SPEED, remesh, road_solver
+    from .vehicle import road_run, static_load
+
+    spring = remesh(load_spring(spring_file), ROAD_MESH if mesh is None else mesh)
+    road = Road(road_class, SPEED, duration, seed)
+    skip = min(1.0, max(0.0, duration - 1.0) / 2)
+    rows = []
+    for ms in [None] + ([mass_scaling_dt] if mass_scaling_dt else []):
+        pre = preload(spring, friction=friction_preset(friction), solver=road_solver(ms))
+        loaded = static_load(pre, Vehicle())
+        rep = road_run(loaded, road, fade=min(0.5, skip / 2), t_skip=skip, progress=False)
+        rows.append(dict(mass_scaling_dt=ms, dt_s=rep["dt_s"], added_mass_kg=rep["added_mass_kg"],
+                         added_mass_percent=rep["added_mass_percent"], steps=rep["steps"], wall_s=rep["wall_s"],
+                         real_time_factor=rep["real_time_factor"], A8_m_s2=rep["comfort"]["A8_m_s2"],
+                         element_cycles_per_s=rep["elements"] * rep["steps"] / rep["wall_s"]))
+    base = rows[0]
+    for r in rows:
+        r["rtf_ratio_to_unscaled"] = r["real_time_factor"] / base["real_time_factor"]
+        r["A8_change_percent"] = 100 * (r["A8_m_s2"] / base["A8_m_s2"] - 1)
+    return dict(spring=spring.name, elements=rep["elements"], road=f"{road_class} {SPEED} m/s {duration} s",
+                friction=friction, runs=rows)

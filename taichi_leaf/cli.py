@@ -73,7 +73,8 @@ def cmd_study(args):
     print(f"study: {args.spring}, {len(frictions)} x {len(classes)} cases, {duration} s of road each at 20 m/s, "
           f"{args.jobs} processes; files in {args.out}", flush=True)
     rows = study(args.spring, args.out, duration=duration, seed=args.seed, jobs=args.jobs, arch=args.arch,
-                 fade=args.fade, skip=args.skip, frictions=frictions, classes=classes)
+                 fade=args.fade, skip=args.skip, frictions=frictions, classes=classes,
+                 mass_scaling_dt=args.mass_scaling_dt)
     print(Path(args.out, "table5.md").read_text())
     rtf = sorted(r["real_time_factor"] for r in rows)
     print(f"real-time factor of the road runs: median {rtf[len(rtf) // 2]:.3f} (min {rtf[0]:.3f}, max {rtf[-1]:.3f})")
@@ -129,6 +130,16 @@ def cmd_bench(args):
               f"{r['added_mass_kg']:.3g} kg, {r['frequency_hz']} Hz: {r['wall_s_per_simulated_s']:.4g} s wall per "
               f"simulated s, {r['steps_per_s']:.4g} steps/s, {r['element_cycles_per_s'] / 1e6:.3g} M element-cycles/s "
               f"(measured over {r['simulated_s']:.4g} s; one cycle ~{r['cycle_wall_s_estimate']:.0f} s wall)")
+        return 0
+    if args.road:
+        from .bench import road_benchmark
+        r = road_benchmark(args.spring, duration=args.simulated_s or 2.0, mass_scaling_dt=args.mass_scaling_dt)
+        print(json.dumps(r, indent=2) if args.json else "\n".join(
+            f"road {r['spring']} ({r['elements']} hex8), {r['road']}, mass scaling {x['mass_scaling_dt']}: dt "
+            f"{x['dt_s']:.3g} s, added mass {x['added_mass_kg']:.3g} kg ({x['added_mass_percent']:.0f} %), real-time "
+            f"factor {x['real_time_factor']:.4f} ({x['rtf_ratio_to_unscaled']:.2f} x unscaled), "
+            f"{x['element_cycles_per_s'] / 1e6:.2f} M element-cycles/s, A(8) {x['A8_m_s2']:.4f} m/s^2 "
+            f"({x['A8_change_percent']:+.2f} %)" for x in r["runs"]))
         return 0
     if args.contact:
         from .bench import contact_scaling, spring_contact_share
@@ -196,17 +207,22 @@ def _param(text):
 
 
 def cmd_synth(args):
-    """Synthetic measurement (twin experiment): a run file's model with an effect on, noise, sensor low-pass."""
+    """Synthetic measurement (twin experiment): a run file's model with effects on, noise, sensor low-pass."""
     from .diagnose import synthesize
     from .effects import effect
 
-    if args.effect:
-        effect(args.effect)                     # an unknown name fails before the kernels compile
+    effects = {name: {} for name in args.effect}
+    for key, value in args.param:       # NAME=V goes to the one effect with that parameter
+        owners = [n for n in effects if key in {p.name for p in effect(n).params}]
+        if len(owners) != 1:
+            raise ValueError(f"--param {key}: {'no' if not owners else 'more than one'} --effect has this "
+                             f"parameter ({', '.join(f'{n}: {[p.name for p in effect(n).params]}' for n in effects)})")
+        effects[owners[0]][key] = value
     _init(args)
-    out, model = synthesize(args.run_file, args.out, args.effect, dict(args.param), noise=args.noise,
-                            lowpass_hz=args.lowpass, sample_rate=args.sample_rate, seed=args.seed)
-    print(f"{out}: experiment.toml, data.csv, truth.json ({args.effect or 'baseline'} {dict(args.param)}, "
-          f"noise {args.noise}, low-pass {model.exp.lowpass} Hz, {model.fs:g} Hz)")
+    out, model = synthesize(args.run_file, args.out, effects, noise=args.noise, lowpass_hz=args.lowpass,
+                            sample_rate=args.sample_rate, seed=args.seed)
+    print(f"{out}: experiment.toml, data.csv, truth.json ({effects or 'baseline'}, noise {args.noise}, low-pass "
+          f"{model.exp.lowpass} Hz, {model.fs:g} Hz)")
     return 0
 
 
@@ -274,6 +290,8 @@ def build_parser():
     p.add_argument("--skip", type=float, default=None, help="s left out of the metrics (default fade + 0.5)")
     p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease")
     p.add_argument("--classes", default="A,B,C")
+    p.add_argument("--mass-scaling-dt", type=float, default=None,
+                   help="s: mass scaling up to this time step (added mass reported; default off)")
     p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("bench", help="element-cycles/s of the kernels against the numpy baseline")
@@ -285,6 +303,9 @@ def build_parser():
                    help="contact benchmark instead: two plates with SIZES interface faces, and a spring")
     p.add_argument("--spring", default=str(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"))
     p.add_argument("--stand", action="store_true", help="stand test instead: wall s per simulated s on SPRING")
+    p.add_argument("--road", action="store_true", help="road run instead: real-time factor on SPRING (study mesh), "
+                   "--simulated-s of road (default 2), with --mass-scaling-dt also mass-scaled")
+    p.add_argument("--mass-scaling-dt", type=float, default=None, help="s, for --road")
     p.add_argument("--frequency", type=float, default=2.0, help="stand frequency, Hz")
     p.add_argument("--simulated-s", type=float, default=None, help="stand time measured (default: 10 %% of the ramp)")
     p.add_argument("--state", default=None, help="saved preload (.npz) to reuse, or to write if missing")
@@ -308,7 +329,8 @@ def build_parser():
 
     p = sub.add_parser("synth", help=cmd_synth.__doc__)
     p.add_argument("run_file", help="run file or experiment.toml (stand): the model and the excitation")
-    p.add_argument("--effect", default=None, help="effect switched on (taichi_leaf.effects); default none")
+    p.add_argument("--effect", action="append", default=[], help="effect switched on (taichi_leaf.effects; "
+                   "repeat for several); default none")
     p.add_argument("--param", type=_param, action="append", default=[], help="NAME=VALUE of the effect")
     p.add_argument("--noise", type=float, default=0.0, help="white noise std, fraction of each channel's range")
     p.add_argument("--lowpass", type=float, default=None, help="sensor low-pass, Hz (default: the file's)")

@@ -24,6 +24,10 @@ A road run file (``taichi-leaf run ROAD.toml``)::
     [vehicle]                        # optional: Table 3 values to change (linear_model.Vehicle fields)
     body_mass = 1500.0
 
+    [solver]                         # optional
+    mass_scaling_dt = 2.5e-6         # s: density raised where an element's stable step is below (added
+                                     # mass reported; it also adds weight)
+
 The study runs every (friction, class) case; each friction's preload and static load are done once by
 the worker process that then drives the three roads. Cases run in parallel processes.
 """
@@ -65,7 +69,7 @@ def load_road_run(path):
     from .experiment import load_run
 
     path = Path(path)
-    cfg = load_run(path, extra={"road": ROAD_KEYS, "mesh": set(_MESH_FIELDS),
+    cfg = load_run(path, extra={"road": ROAD_KEYS, "mesh": set(_MESH_FIELDS), "solver": {"mass_scaling_dt"},
                                 "vehicle": {f.name for f in dataclasses.fields(Vehicle)}}, kinds=("road",))
     tables = cfg["tables"]
     road = tables.get("road") or _fail(path, "missing table [road]")
@@ -82,9 +86,18 @@ def load_road_run(path):
     try:
         vehicle = Vehicle(**tables.get("vehicle", {}))
         spring = remesh(cfg["spring"], tables.get("mesh", {}))
+        solver = road_solver(tables.get("solver", {}).get("mass_scaling_dt"))
     except (TypeError, ValueError) as e:
-        _fail(path, f"[vehicle] / [mesh]: {e}")
-    return dict(cfg, road=r, fade=float(fade), skip=skip, vehicle=vehicle, spring=spring)
+        _fail(path, f"[vehicle] / [mesh] / [solver]: {e}")
+    return dict(cfg, road=r, fade=float(fade), skip=skip, vehicle=vehicle, spring=spring, solver=solver)
+
+
+def road_solver(mass_scaling_dt=None):
+    """Solver of the three road-run stages (energy samples every 200 steps in the preload and static load).
+    Contact search every 100 steps: leaves sliding at 1 m/s move 0.2 mm in 100 steps of 1.8 us, against
+    50 mm segments (in between every slave re-projects onto its segment)."""
+    from .config import Solver
+    return Solver(energy_every=200, mass_scaling_dt=mass_scaling_dt, contact_search_every=100)
 
 
 def _fail(path, msg):
@@ -98,7 +111,7 @@ def run_road(cfg, out=None, progress=True, on_sample=None):
 
     out = Path(out or cfg["out"])
     out.mkdir(parents=True, exist_ok=True)
-    pre = preload(cfg["spring"], friction=cfg["friction"])
+    pre = preload(cfg["spring"], friction=cfg["friction"], solver=cfg["solver"])
     loaded = static_load(pre, cfg["vehicle"])
     report = road_run(loaded, cfg["road"], out_dir=out, fade=cfg["fade"], t_skip=cfg["skip"], progress=progress,
                       label=f"{cfg['friction'].name} {cfg['road'].road_class}", on_sample=on_sample)
@@ -113,7 +126,8 @@ def _worker_init(arch):
     taichi_leaf.init(arch=arch)
 
 
-def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, queue):
+def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, mass_scaling_dt,
+                    queue):
     """One worker: preload and static load with this friction, then each road class in turn."""
     from .contact import friction_preset
     from .spring import load_spring
@@ -122,7 +136,7 @@ def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, o
 
     spring = remesh(load_spring(spring_path), mesh)
     friction = friction_preset(friction_name)
-    pre = preload(spring, friction=friction)
+    pre = preload(spring, friction=friction, solver=road_solver(mass_scaling_dt))
     loaded = static_load(pre, Vehicle())
     results = []
     for road_class in classes:
@@ -141,6 +155,7 @@ def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, o
                             T_percent=c["T_percent"], E_dB=c["E_dB"], E_dB_paper_convention=c["E_dB_paper_convention"],
                             VDV_daily_m_s1_75=c["VDV_daily_m_s1_75"], wall_s=rep["wall_s"],
                             real_time_factor=rep["real_time_factor"], dt_s=rep["dt_s"], friction_J=rep["friction_J"],
+                            added_mass_kg=rep["added_mass_kg"],
                             static_deflection_m=loaded.report["static_deflection_m"],
                             preload_wall_s=pre.report["wall_s"], static_wall_s=loaded.report["wall_s"]))
     return results
@@ -154,7 +169,7 @@ def paper_table5():
 
 
 def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None, fade=0.5, skip=None,
-          frictions=FRICTIONS, classes=CLASSES, progress=True):
+          frictions=FRICTIONS, classes=CLASSES, mass_scaling_dt=None, progress=True):
     """The paper's Table 5: every friction x road class at 20 m/s, one worker process per friction.
 
     Writes out/cases/<friction>_<class>/ (signals.csv, energy.csv, report.json), out/table5.csv and
@@ -187,7 +202,7 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
                                  initargs=(arch,)) as pool:
             futures = [pool.submit(_friction_cases, str(spring_path), mesh, f, tuple(classes), duration, seed,
-                                   str(out), fade, skip, queue) for f in frictions]
+                                   str(out), fade, skip, mass_scaling_dt, queue) for f in frictions]
             total_ms = round(1000 * len(frictions) * len(classes) * duration)
             with tqdm(total=total_ms, unit="ms", desc="study (simulated road time)", disable=not progress,
                       dynamic_ncols=True, mininterval=1.0) as bar:
@@ -206,6 +221,7 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None
                              r["road_class"]))
     write_tables(rows, out)
     (out / "study.json").write_text(json.dumps(dict(spring=str(spring_path), mesh=mesh, duration_s=duration,
+                                                    mass_scaling_dt=mass_scaling_dt,
                                                     seed=seed, speed_m_s=SPEED, jobs=jobs,
                                                     wall_s=time.perf_counter() - t0, rows=rows), indent=2))
     return rows
