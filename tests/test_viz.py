@@ -120,7 +120,8 @@ def test_animate_writes_one_frame_per_step(cantilever, tmp_path):
 
 
 def test_figures_never_import_taichi():
-    code = ("import sys, taichi_leaf.io, viz.render, viz.plots; "
+    code = ("import sys, importlib, pkgutil, viz\n"           # every module of viz/, present and future
+            "for m in pkgutil.iter_modules(viz.__path__): importlib.import_module('viz.' + m.name)\n"
             "sys.exit('taichi' in sys.modules)")
     repo = Path(__file__).resolve().parents[1]
     assert subprocess.run([sys.executable, "-c", code], cwd=repo).returncode == 0
