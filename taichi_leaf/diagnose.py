@@ -448,7 +448,10 @@ class _Calibration:
                 return self.residual(fx.apply(name, {p.name: x}, base))
 
             probes = np.linspace(lo[0], hi[0], 5)[1:] if fx.effect(name).geometry else [lo[0] + 0.3 * (hi[0] - lo[0])]
-            start = {b0[p.name]: r_base, **{float(x): res(float(x)) for x in probes if abs(x - b0[p.name]) > 1e-12}}
+            # the effect at its baseline value: the baseline run itself unless the baseline friction has
+            # mu_s != mu_k (then interleaf_friction at mu = mu_k is another run)
+            start = {b0[p.name]: res(b0[p.name]), **{float(x): res(float(x)) for x in probes
+                                                     if abs(x - b0[p.name]) > 1e-12}}
             x, r, _ = search_1d(res, lo[0], hi[0], start, tol=2e-3 * (hi[0] - lo[0]))
             return {p.name: x}, r
         # static / kinetic friction: from the constant-mu optimum (nested: mu_s = mu_k), gamma from the base
@@ -616,24 +619,24 @@ def _toml(tables):
     return "\n".join(out)
 
 
-def synthesize(run_file, out, effect=None, params=None, noise=0.0, lowpass_hz=None, sample_rate=None, seed=0,
-               model=None):
-    """Twin-experiment data: the run file's model with ``effect`` at ``params`` on (None: the baseline),
-    white noise of std ``noise`` x the channel's range, then the sensor low-pass; writes out/experiment.toml
-    (the run file's baseline, the [measurement] table), out/data.csv and out/truth.json (what was hidden;
-    never read by diagnose). Returns (out, StandModel)."""
+def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_rate=None, seed=0, model=None):
+    """Twin-experiment data: the run file's model with ``effects`` {name: {param: value}} on (applied in
+    order; none: the baseline), white noise of std ``noise`` x the channel's range, then the sensor
+    low-pass; writes out/experiment.toml (the run file's baseline, the [measurement] table), out/data.csv
+    and out/truth.json (what was hidden; never read by diagnose). Returns (out, StandModel)."""
     exp = load_experiment(run_file, read_data=False)
     if exp.kind != "stand":
         raise ValueError(f"{exp.path}: synthetic data for kind {exp.kind!r}: {road_message()}")
     if noise is None or not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise = {noise!r}: must be >= 0 (fraction of the channel's range)")
-    params = dict(params or {})
-    variant = fx.apply(effect, params, exp.base) if effect else exp.base
-    if effect:
-        b = fx.default_bounds(effect, exp.cfg["spring"])
+    effects = {name: dict(params) for name, params in (effects or {}).items()}
+    variant = exp.base
+    for name, params in effects.items():
+        variant = fx.apply(name, params, variant)
+        b = fx.default_bounds(name, exp.cfg["spring"])
         for k, v in params.items():
             if not b[k][0] <= v <= b[k][1]:
-                raise ValueError(f"effect {effect}: {k} = {v!r} outside its bounds [{b[k][0]:g}, {b[k][1]:g}]")
+                raise ValueError(f"effect {name}: {k} = {v!r} outside its bounds [{b[k][0]:g}, {b[k][1]:g}]")
     fs = sample_rate or exp.sample_rate or 50.0 * exp.cfg["frequency"]
     exp.lowpass = lowpass_hz if lowpass_hz is not None else exp.lowpass
     times = np.arange(0.0, exp.duration + 0.5 / fs, 1.0 / fs)
@@ -659,8 +662,8 @@ def synthesize(run_file, out, effect=None, params=None, noise=0.0, lowpass_hz=No
         tables["diagnose"] = tab["diagnose"]
     (out / "experiment.toml").write_text(f"# synthetic measurement from {exp.path}\n" + _toml(tables))
     write_csv(out / "data.csv", {"time_s": times[: len(F)], "displacement_m": d, "force_N": F},
-              header_comment=f"synthetic stand measurement: {effect or 'baseline'} {params}, noise {noise}, "
+              header_comment=f"synthetic stand measurement: {effects or 'baseline'}, noise {noise}, "
                              f"low-pass {exp.lowpass} Hz, seed {seed}")
-    (out / "truth.json").write_text(json.dumps(dict(effect=effect or "none", parameters=params, noise=noise,
-                                                    lowpass=exp.lowpass, seed=seed), indent=2))
+    (out / "truth.json").write_text(json.dumps(dict(effects=effects, noise=noise, lowpass=exp.lowpass, seed=seed),
+                                               indent=2))
     return out, model

@@ -34,7 +34,8 @@ def twins(tmp_path_factory):
     root = tmp_path_factory.mktemp("twins")
     model, out = None, {}
     for seed, (name, params) in enumerate(HIDDEN.items(), 1):
-        folder, model = dg.synthesize(RUN, root / f"data_{name}", name, params, noise=NOISE, seed=seed, model=model)
+        folder, model = dg.synthesize(RUN, root / f"data_{name}", {name: params} if name else {}, noise=NOISE,
+                                      seed=seed, model=model)
         exp = dg.load_experiment(folder)
         model = model if model.key == dg.model_key(exp, exp.data["time_s"]) else None
         report = dg.diagnose(exp, root / f"out_{name}", model=model, progress=lambda s: None)
@@ -101,7 +102,7 @@ def test_report_files_and_format(twins):
     exp = dg.load_experiment(folder)
     assert list(exp.data) == list(dg.STAND_COLUMNS) and exp.sample_rate == 2000.0 and exp.lowpass == 500.0
     truth = json.loads((folder / "truth.json").read_text())
-    assert truth["effect"] == "interleaf_friction" and truth["parameters"] == HIDDEN["interleaf_friction"]
+    assert truth["effects"] == {"interleaf_friction": HIDDEN["interleaf_friction"]}
 
 
 def test_cli_synth_and_diagnose(tmp_path, capsys):
@@ -176,4 +177,4 @@ def test_missing_or_malformed_experiment_and_road_kind(tmp_path):
         dg.diagnose(d)
     assert main(["diagnose", str(d), "--out", str(tmp_path / "o")]) == 2
     with pytest.raises(ValueError, match="unknown effect 'dry_friction'"):
-        dg.synthesize(RUN, tmp_path / "s", "dry_friction", {})
+        dg.synthesize(RUN, tmp_path / "s", {"dry_friction": {}})

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from taichi_leaf.io import read_csv
 
@@ -60,6 +61,7 @@ def figures(folder):
     ax1.axvline(r["noise_nrmse"], color="r", ls="--", lw=1, label="noise level")
     ax1.set_yticks(y, names)
     ax1.invert_yaxis()
+    ax1.xaxis.set_major_locator(MaxNLocator(4))
     ax1.set_xlabel("gap after calibration (NRMSE)")
     ax1.legend(fontsize="small")
     ax2.barh(y, np.asarray(scores) - min(scores), color=["0.6"] + ["C1"] * (len(names) - 1))
