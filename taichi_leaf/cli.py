@@ -285,7 +285,7 @@ def build_parser():
     p.add_argument("--quick", action="store_true", help="short road sections (2.5 s) for a first look")
     p.add_argument("--duration", type=float, default=None, help="s of road per case (default 20)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--jobs", type=int, default=2, help="parallel processes")
+    p.add_argument("--jobs", type=int, default=3, help="parallel processes (one per friction preset)")
     p.add_argument("--fade", type=float, default=0.5, help="s, road fade-in")
     p.add_argument("--skip", type=float, default=None, help="s left out of the metrics (default fade + 0.5)")
     p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease")

@@ -122,7 +122,8 @@ def loaded():
 
 def test_static_load_carries_body_and_seat(loaded):
     """At equilibrium the eyes carry exactly the weight of body and seat: within 0.2 % (the relaxation's
-    residual force criterion, 1e-5 of the internal forces, leaves a few N of the prestressed stack's kN)."""
+    residual force criterion, 1e-5 of the internal forces, leaves a few N of the prestressed stack's kN);
+    and the stress peaks where the paper's Fig. 6 has it."""
     r = loaded.report
     print(f"\nstatic load: deflection {r['static_deflection_m'] * 1e3:.4f} mm, eye reaction {r['eye_reaction_N']:.2f} N "
           f"(body + seat {r['body_and_seat_weight_N']:.2f} N), secant rate {r['secant_rate_N_m'] / 1e3:.0f} kN/m, "
@@ -131,6 +132,11 @@ def test_static_load_carries_body_and_seat(loaded):
     assert r["residual_kinetic_ratio"] < 1e-6
     assert abs(r["eye_reaction_N"] / r["body_and_seat_weight_N"] - 1) < 2e-3
     assert r["static_deflection_m"] > 0
+    # paper Fig. 6: under the static load the highest von Mises stress is in the central part (inner third)
+    # of the lowest leaf: the preload bends the most curved (lowest) leaf furthest, at its centre
+    peak = r["peak_stress"]
+    assert peak["leaf"] == len(loaded.preloaded.spring.leaves)
+    assert peak["x_rel"] < 1 / 3
 
 
 @pytest.fixture(scope="module")
