@@ -138,15 +138,17 @@ def test_equivalent_stiffness_falls_as_the_amplitude_grows(stand_preloaded, pres
     for a, r in zip((amplitudes[0], amplitudes[-1]), free):
         print(f"stand stand_small mu 0 +-{1e3 * a:.1f} mm: secant {r['secant_stiffness_N_m']:.4g} N/m, "
               f"dynamic {r['dynamic_stiffness_N_m']:.4g} N/m")
-    for key in ("secant_stiffness_N_m", "dynamic_stiffness_N_m"):
-        k = [r[key] for r in rusty]
-        # Friction: the leaves stick after each reversal (stiffer) and slip once the shear reaches mu N, a
-        # fixed force, so the slipping share, and the softening, grows with the amplitude.
-        assert k[0] > k[1] > k[2], key
-        # The fall is friction's, not the geometry's: without friction the same amplitudes change the
-        # stiffness by less than a fifth of the fall with friction.
-        fall, free_change = k[0] - k[2], abs(free[0][key] - free[1][key])
-        assert free_change < 0.2 * fall, key
+    # The dynamic stiffness (first harmonic, a least-squares fit over the cycle) is asserted; the secant
+    # is only printed: with rusty_dry (mu_s > mu_k) the clamp force chatters near 50 kHz and the record's
+    # peaks, which set the secant, move with it (at +-1 mm 3.77 or 4.27 MN/m in two solver versions).
+    k = [r["dynamic_stiffness_N_m"] for r in rusty]
+    # Friction: the leaves stick after each reversal (stiffer) and slip once the shear reaches mu N, a
+    # fixed force, so the slipping share, and the softening, grows with the amplitude.
+    assert k[0] > k[1] > k[2]
+    # The fall is friction's, not the geometry's: without friction the same amplitudes change the
+    # stiffness by less than a fifth of the fall with friction.
+    fall, free_change = k[0] - k[2], abs(free[0]["dynamic_stiffness_N_m"] - free[1]["dynamic_stiffness_N_m"])
+    assert free_change < 0.2 * fall
 
 
 def test_high_friction_rate_rises_towards_but_stays_below_the_bonded_bound(small_preloaded, small_rate):
