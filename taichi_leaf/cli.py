@@ -107,7 +107,7 @@ def cmd_run(args):
               f"{rep['static']['static_deflection_m'] * 1e3:.1f} mm; real-time factor {rep['real_time_factor']:.3f}; "
               f"files in {args.out or cfg['out']}")
         return 0
-    cfg = load_run(args.run_file)       # checked before any kernel runs
+    cfg = load_run(args.run_file, kinds=("stand", "road"))       # checked before any kernel runs
     _init(args)
     report = run_stand(cfg, out=args.out)
     s = report["stand"]

@@ -41,6 +41,14 @@ def _friction(path, run):
         _fail(path, f"[run] friction = {fr!r}: {e}")
 
 
+def _spring(path, run):
+    """The [run] spring of a run file (relative to it); a missing file names the run file and key."""
+    spring = path.parent / run["spring"]
+    if not spring.is_file():
+        _fail(path, f"[run] spring = {run['spring']!r}: no such spring file {spring}")
+    return load_spring(spring)
+
+
 def load_run(path, extra=None, kinds=("stand",)):
     """Read a run file; unknown tables or keys, missing keys and bad values name the file and key.
 
@@ -68,7 +76,7 @@ def load_run(path, extra=None, kinds=("stand",)):
     if "spring" not in run:
         _fail(path, "[run] missing key 'spring'")
     if run["kind"] != "stand":
-        return dict(kind=run["kind"], spring=load_spring(path.parent / run["spring"]), friction=_friction(path, run),
+        return dict(kind=run["kind"], spring=_spring(path, run), friction=_friction(path, run),
                     out=run.get("out", "runs/" + path.stem), tables=data)
     stand = data.get("stand") or _fail(path, "missing table [stand]")
     for key in ("amplitude", "frequency"):
@@ -85,7 +93,7 @@ def load_run(path, extra=None, kinds=("stand",)):
     state = run.get("state")
     if state is not None and not (isinstance(state, str) and state.endswith(".npz")):
         _fail(path, f"[run] state = {state!r}: must be a file name ending in .npz")
-    spring = load_spring(path.parent / run["spring"])
+    spring = _spring(path, run)
     return dict(kind="stand", spring=spring, friction=friction, out=run.get("out", "runs/" + path.stem),
                 amplitude=float(stand["amplitude"]), frequency=float(stand["frequency"]), cycles=cycles,
                 offset=float(offset), state=None if state is None else path.parent / state, tables=data)

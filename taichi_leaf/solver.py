@@ -340,14 +340,14 @@ class State:
         f = self.internal_forces()
         _node_external(self.pack, self.scatter, self.time)
         f_ext = self.f.to_numpy()
-        self.f.fill(0.0)   # scatter mode expects a zero buffer before the next element loop
+        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return (f - f_ext)[ids].sum(axis=0)
 
     def internal_forces(self):
         """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
         _internal_forces(self.pack, self.scatter, self.dt)
         f = self.f.to_numpy()
-        self.f.fill(0.0)   # scatter mode expects a zero buffer before the next element loop
+        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return f
 
     def element_results(self):
@@ -797,6 +797,13 @@ def _internal_forces(st: Pack, scatter: ti.template(), dt: ti.f64):
         contact_force(st, k, dt, 0)
     for i in range(st.x.shape[0]):
         st.f[i] = node_force(st, scatter, i)
+
+
+@ti.kernel
+def _clear_forces(st: Pack, scatter: ti.template()):
+    """Zero the nodal force buffer (ndarray.fill would build a new kernel at every call, ~10 ms)."""
+    for i in range(st.f.shape[0]):
+        st.f[i] = ti.Vector.zero(ti.f64, 3)
 
 
 @ti.kernel

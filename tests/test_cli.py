@@ -109,7 +109,8 @@ def test_run_stand_file_writes_loop_and_report(tmp_path, capsys):
 @pytest.mark.parametrize("text, message", [
     ('[run]\nkind = "stand"\nspring = "x.toml"\n[stand]\namplitude = 0.001\nfrequncy = 20.0\n',
      "unknown key 'frequncy'"),
-    ('[run]\nkind = "road"\nspring = "x.toml"\n', "only 'stand' runs"),
+    ('[run]\nkind = "raod"\nspring = "x.toml"\n', "must be one of stand, road"),
+    ('[run]\nkind = "road"\nspring = "x.toml"\n', "x.toml"),
     ('[run]\nkind = "stand"\nspring = "x.toml"\n[stand]\namplitude = -1\nfrequency = 1\n', "amplitude = -1"),
 ])
 def test_run_file_errors_name_the_key(tmp_path, capsys, text, message):
