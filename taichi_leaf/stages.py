@@ -16,6 +16,7 @@ finds the quasi-static equilibrium. The stand test and the static rate start a n
 preloaded one (``State.continue_from``: positions, velocities, contact and friction state) whose clamp
 curves start at the preload closure and add the stand motion: deflection = upward clamp motion (the
 axle pushing the spring towards flat), force = net upward force of the clamp on the spring.
+``save_stage`` / ``load_stage`` keep a preloaded state in one .npz for later runs.
 """
 
 import hashlib
@@ -444,8 +445,9 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
     stand has no other loads), loop_area_sampled_J (np.trapezoid of the sampled record: with mu_s > mu_k
     the clamp force chatters near 50 kHz, +-15 % of its range, and the record aliases it: 200 to 1000
     samples per cycle put it 1 to 10 % off), friction_J_cycle, damping_J_cycle (contact and mass damping),
-    secant_stiffness_N_m (force range / deflection range, last cycle), dynamic_stiffness_N_m (first
-    harmonic of force / amplitude), loss_angle_deg, wall_s, simulated_s, steps, dt_s, history (arrays).
+    secant_stiffness_N_m (force range / deflection range of the record, last cycle: its peaks follow that
+    chatter), dynamic_stiffness_N_m (first harmonic of force / amplitude, a least-squares fit: robust),
+    loss_angle_deg, wall_s, simulated_s, steps, dt_s, history (arrays).
     """
     _check_stand(amplitude, frequency, cycles)      # before a preload that may take minutes
     if not isinstance(pre, Preloaded):
