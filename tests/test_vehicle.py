@@ -122,8 +122,7 @@ def loaded():
 
 def test_static_load_carries_body_and_seat(loaded):
     """At equilibrium the eyes carry exactly the weight of body and seat: within 0.2 % (the relaxation's
-    residual force criterion, 1e-5 of the internal forces, leaves a few N of the prestressed stack's kN);
-    and the stress peaks where the paper's Fig. 6 has it."""
+    residual force criterion, 1e-5 of the internal forces, leaves a few N of the prestressed stack's kN)."""
     r = loaded.report
     print(f"\nstatic load: deflection {r['static_deflection_m'] * 1e3:.4f} mm, eye reaction {r['eye_reaction_N']:.2f} N "
           f"(body + seat {r['body_and_seat_weight_N']:.2f} N), secant rate {r['secant_rate_N_m'] / 1e3:.0f} kN/m, "
@@ -132,10 +131,18 @@ def test_static_load_carries_body_and_seat(loaded):
     assert r["residual_kinetic_ratio"] < 1e-6
     assert abs(r["eye_reaction_N"] / r["body_and_seat_weight_N"] - 1) < 2e-3
     assert r["static_deflection_m"] > 0
-    # paper Fig. 6: under the static load the highest von Mises stress is in the central part (inner third)
-    # of the lowest leaf: the preload bends the most curved (lowest) leaf furthest, at its centre
-    peak = r["peak_stress"]
-    assert peak["leaf"] == len(loaded.preloaded.spring.leaves)
+
+
+def test_static_load_stress_peaks_in_the_centre_of_the_lowest_leaf():
+    """Paper Fig. 6: under the static load the highest von Mises stress is in the central part (inner
+    third) of the lowest leaf. Two elements through the thickness: the element-centre stress then carries
+    the bending stress (at a quarter thickness); with one it would be the mid-surface's, without bending."""
+    spring = load_spring(MESHES / "stand_small.toml")
+    loaded = vehicle.static_load(stages.preload(spring), TEST_VEHICLE)
+    peak = loaded.report["peak_stress"]
+    print("\nstatic load, stand_small (2 through the thickness): peak von Mises per leaf " + ", ".join(
+        f"leaf {p['leaf']}: {p['von_mises_Pa'] / 1e6:.1f} MPa at x = {p['x_m']:+.3f} m" for p in peak["per_leaf"]))
+    assert peak["leaf"] == len(spring.leaves)
     assert peak["x_rel"] < 1 / 3
 
 
