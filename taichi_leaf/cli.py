@@ -85,9 +85,11 @@ def cmd_study(args):
         return 0
     made = figures(args.out)
     print("figures: " + ", ".join(str(p) for p in made))
+    short = json.loads(next(Path(args.out, "cases").glob("*/report.json")).read_text())["comfort"]["skipped"]
+    if "third_octave_below_hz" in short:
+        print(f"fig10: {short['third_octave_below_hz']}; a longer --duration adds them")
     if not any(p.name.startswith("fig10") for p in made):
-        print("fig10 (one-third octaves) skipped: the metric window is too short for the 0.5 Hz band "
-              "(see cases/*/report.json comfort.skipped); use a longer --duration")
+        print("fig10 (one-third octaves) skipped: see cases/*/report.json comfort.skipped")
     return 0
 
 

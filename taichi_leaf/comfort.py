@@ -159,6 +159,13 @@ def third_octave_bands(f_lo=0.5, f_hi=80.0):
     return nominal, centre, centre * 10 ** -0.05, centre * 10 ** 0.05
 
 
+def lowest_third_octave(duration_s, f_lo=0.5):
+    """Lowest nominal band >= f_lo (Hz) that a record of duration_s resolves: width >= 1 / duration."""
+    nominal, _, lower, upper = third_octave_bands(f_lo, 1e4)
+    ok = np.nonzero((upper - lower) * duration_s >= 1.0)[0]
+    return float(nominal[ok[0]]) if len(ok) else math.inf
+
+
 def third_octave_rms(a, fs, f_lo=0.5, f_hi=80.0):
     """(nominal centres, band r.m.s.): sqrt of the one-sided periodogram summed over each band: ISO 2631-1, IEC 61260-1.
 
@@ -338,9 +345,15 @@ def comfort_metrics(time_s, acc_axle=None, acc_body=None, acc_seat=None,
     else:
         out["skipped"].update(dict.fromkeys(TRANSMISSION_KEYS, "needs acc_axle and acc_body"))
 
+    f_lo = lowest_third_octave(duration_s)
+    if f_lo > 0.5:   # a short record resolves only the higher bands: say which are left out
+        out["skipped"]["third_octave_below_hz"] = (f"record of {duration_s:g} s too short for the bands "
+                                                   f"below {f_lo:g} Hz (a band needs 1 / its width)")
     try:
-        bands = {name: third_octave_rms(a, fs) for name, a in signals.items()}
-    except ValueError as err:  # record too short or fs too low for 0.5..80 Hz
+        if not f_lo < 80.0:
+            raise ValueError(f"record of {duration_s:g} s too short for any band up to 80 Hz")
+        bands = {name: third_octave_rms(a, fs, f_lo=f_lo) for name, a in signals.items()}
+    except ValueError as err:  # fs too low for 80 Hz, or no band left
         out["skipped"]["third_octave"] = str(err)
     else:
         nominal = next(iter(bands.values()))[0]

@@ -160,7 +160,8 @@ def test_metrics_list_skipped_keys_and_are_strict_json():
     json.dumps(m, allow_nan=False)
     json.dumps(full, allow_nan=False)
     short = comfort.comfort_metrics(t[:1000], acc_seat=a[:1000])
-    assert "too short" in short["skipped"]["third_octave"]
+    assert "too short" in short["skipped"]["third_octave_below_hz"]   # 2 s: the 2 Hz band needs 2.2 s
+    assert short["third_octave"]["centre_hz"][0] == 2.5
     json.dumps(short, allow_nan=False)
 
 
@@ -202,3 +203,14 @@ def test_signals_csv_errors_name_file_and_line(tmp_path, body, message):
     with pytest.raises(ValueError, match=message) as err:
         comfort.read_signals_csv(path)
     assert "bad.csv" in str(err.value)
+
+
+def test_short_record_gives_the_bands_it_resolves_and_says_which_are_left_out():
+    """A 5 s record resolves one-third octaves from 1 Hz (a band needs 1 / its width: 0.8 Hz band 5.4 s)."""
+    fs = 1000.0
+    t = np.arange(int(5 * fs)) / fs
+    m = comfort.comfort_metrics(t, acc_seat=np.sin(2 * np.pi * 4.0 * t))
+    assert m["third_octave"]["centre_hz"][0] == 1.0
+    assert "below 1 Hz" in m["skipped"]["third_octave_below_hz"]
+    band = m["third_octave"]["centre_hz"].index(4.0)
+    assert m["third_octave"]["seat_rms_m_s2"][band] == pytest.approx(1 / np.sqrt(2), rel=1e-3)
