@@ -250,3 +250,19 @@ body_mass = 300.0
     for name in ("table5.csv", "study.json", "cases/dry_clean_A/signals.csv", "fig7_displacements.png",
                  "fig9_A8.png"):
         assert (out / name).exists(), name
+
+
+def test_rigid_bodies_give_the_same_numbers_in_both_loop_structures():
+    """The parallel loop (per-step kernels, GPU and large meshes) against the fused one: a bar carrying a
+    body on a spring-damper to a moving 'road', 400 steps; equal to round-off (1e-9 of the motion)."""
+    m = mesh.box_mesh(0.2, 0.02, 0.02, 8, 1, 1)
+    road = L.Curve((0.0, 1e-3), (0.0, 1e-4))
+    loads = [L.Fixed("x0"), L.RigidBody("tip", 2.0, ("x1",), "x"), L.SpringDamper("road", "tip", 1e6, 50.0),
+             L.RoadInput(road)]
+    u = {}
+    for loop in ("fused", "parallel"):
+        st = State(m, Material(), loads, Solver(), loop=loop)
+        st.advance(400)
+        u[loop] = st.bodies()["tip"]["u"], st.displacements()
+    assert abs(u["parallel"][0] - u["fused"][0]) < 1e-9 * abs(u["fused"][0])
+    assert np.abs(u["parallel"][1] - u["fused"][1]).max() < 1e-9 * np.abs(u["fused"][1]).max()
