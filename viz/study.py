@@ -35,7 +35,7 @@ def figures(folder, case=None, road_class=None):
     road_class = road_class or case.rsplit("_", 1)[1]
     out = []
     sig = read_csv(folder / "cases" / case / "signals.csv")
-    out.append(time_histories({k: sig[k] for k in ("time_s", "z_axle", "z_body", "z_seat")},
+    out.append(time_histories({"time_s": sig["time_s"], **{f"{k}_m": sig[k] for k in ("z_axle", "z_body", "z_seat")}},
                               folder / "fig7_displacements.png", title=f"displacements, {case} (paper Fig. 7)"))
     fig = Figure(figsize=(9, 4.5), layout="constrained")
     ax = fig.subplots()
