@@ -227,17 +227,15 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, road_class="
     from .linear_model import Vehicle
     from .road import Road
     from .spring import load_spring
-    from .stages import preload
-    from .study import ROAD_MESH, SPEED, remesh, road_solver
-    from .vehicle import road_run, static_load
+    from .study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from .vehicle import road_run
 
     spring = remesh(load_spring(spring_file), ROAD_MESH if mesh is None else mesh)
     road = Road(road_class, SPEED, duration, seed)
     skip = min(1.0, max(0.0, duration - 1.0) / 2)
     rows = []
     for ms in [None] + ([mass_scaling_dt] if mass_scaling_dt else []):
-        pre = preload(spring, friction=friction_preset(friction), solver=road_solver(ms))
-        loaded = static_load(pre, Vehicle())
+        loaded = static_vehicle(spring, friction_preset(friction), Vehicle(), road_solver(ms))
         rep = road_run(loaded, road, fade=min(0.5, skip / 2), t_skip=skip, progress=False)
         rows.append(dict(mass_scaling_dt=ms, dt_s=rep["dt_s"], added_mass_kg=rep["added_mass_kg"],
                          added_mass_percent=rep["added_mass_percent"], steps=rep["steps"], wall_s=rep["wall_s"],

@@ -406,12 +406,18 @@ ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "c
                   "damping_J", "vehicle_spring_J", "external_work_J", "balance_error_J")
 
 
-def result_fields(st):
-    """Point and cell data of the current state for the VTU writer (names and units: README)."""
-    from .io import nodal_average, von_mises
+def element_stress(st):
+    """(Voigt stress (ne, 6): xx, yy, zz, yz, xz, xy in Pa, von Mises (ne,) in Pa) at the element centres."""
+    from .io import von_mises
     _, _, sigma = st.element_results()
     s6 = sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]]
-    vm = von_mises(s6)
+    return s6, von_mises(s6)
+
+
+def result_fields(st):
+    """Point and cell data of the current state for the VTU writer (names and units: README)."""
+    from .io import nodal_average
+    s6, vm = element_stress(st)
     point = dict(displacement=st.displacements(), velocity=st.velocities(),
                  von_mises_nodal=nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy()))
     if st.contact:

@@ -23,7 +23,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -414,9 +414,7 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
     motion, t_ramp = stand_motion(amplitude, frequency, cycles, offset, t_ramp)
     dt = pre.state.dt
     every = max(1, int(round(1.0 / (frequency * samples_per_cycle * dt))))
-    solver = Solver(dt=pre.solver.dt, dt_safety=pre.solver.dt_safety, mass_scaling_dt=pre.solver.mass_scaling_dt,
-                    damping_alpha=damping_alpha, energy_every=every,
-                    contact_search_every=pre.solver.contact_search_every)
+    solver = replace(pre.solver, damping_alpha=damping_alpha, energy_every=every)
     st = _continue(pre, motion, friction, solver)
     clamp = np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
     d0 = st.displacements()[clamp, 2].mean()

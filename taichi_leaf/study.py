@@ -104,18 +104,24 @@ def _fail(path, msg):
     raise ValueError(f"{path}: {msg}")
 
 
+def static_vehicle(spring, friction, vehicle, solver):
+    """Stages 1 and 2 of a road run: the preload (with ``solver``), then the static vehicle load."""
+    from .stages import preload
+    from .vehicle import static_load
+
+    return static_load(preload(spring, friction=friction, solver=solver), vehicle)
+
+
 def run_road(cfg, out=None, progress=True, on_sample=None):
     """Preload, static load, road: the three stages of one road run file; files in the out folder."""
-    from .stages import preload
-    from .vehicle import road_run, static_load
+    from .vehicle import road_run
 
     out = Path(out or cfg["out"])
     out.mkdir(parents=True, exist_ok=True)
-    pre = preload(cfg["spring"], friction=cfg["friction"], solver=cfg["solver"])
-    loaded = static_load(pre, cfg["vehicle"])
+    loaded = static_vehicle(cfg["spring"], cfg["friction"], cfg["vehicle"], cfg["solver"])
     report = road_run(loaded, cfg["road"], out_dir=out, fade=cfg["fade"], t_skip=cfg["skip"], progress=progress,
                       label=f"{cfg['friction'].name} {cfg['road'].road_class}", on_sample=on_sample)
-    report["preload"] = pre.report
+    report["preload"] = loaded.preloaded.report
     return report
 
 
@@ -131,13 +137,11 @@ def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, o
     """One worker: preload and static load with this friction, then each road class in turn."""
     from .contact import friction_preset
     from .spring import load_spring
-    from .stages import preload
-    from .vehicle import road_run, static_load
+    from .vehicle import road_run
 
     spring = remesh(load_spring(spring_path), mesh)
-    friction = friction_preset(friction_name)
-    pre = preload(spring, friction=friction, solver=road_solver(mass_scaling_dt))
-    loaded = static_load(pre, Vehicle())
+    loaded = static_vehicle(spring, friction_preset(friction_name), Vehicle(), road_solver(mass_scaling_dt))
+    pre = loaded.preloaded
     results = []
     for road_class in classes:
         case = f"{friction_name}_{road_class}"

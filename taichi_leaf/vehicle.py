@@ -14,7 +14,6 @@ seat spring's the seat's weight, and the eye reactions of stage 2 equal the weig
 
 import dataclasses
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +23,9 @@ from scipy import signal
 
 from . import loads as L
 from .comfort import comfort_metrics
-from .config import Solver
-from .io import CSVAppender, nodal_average, von_mises
+from .io import nodal_average, write_csv
 from .linear_model import GRAVITY, Vehicle
-from .solver import State, relax, run
+from .solver import State, element_stress, relax, run
 from .stages import leaf_contacts
 
 SIGNAL_COLUMNS = ("time_s", "road_m", "z_axle", "z_body", "z_seat", "acc_axle", "acc_body", "acc_seat",
@@ -103,8 +101,7 @@ def _eye_force(st):
 def peak_stress(st, spring):
     """Where the von Mises (H-M-H) stress is highest: value (Pa), leaf (1 = main), x (m) and x relative to
     half the leaf's length (0 = centre), plus the peak of every leaf."""
-    _, _, sigma = st.element_results()
-    vm = von_mises(sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]])
+    _, vm = element_stress(st)
     leaf = np.asarray(st.mesh.cell_data["leaf_id"])
     xc = st.mesh.points[st.mesh.hexes].mean(axis=1)[:, 0]
     per_leaf = []
@@ -182,10 +179,8 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     t_skip = fade + 0.5 if t_skip is None else t_skip
     if not 0 <= t_skip <= road.duration - 1.0:
         raise ValueError(f"t_skip={t_skip!r} s leaves under 1 s of the {road.duration} s road for the metrics")
-    base = pre.solver
     every = max(1, int(round(1.0 / (fs * oversample * loaded.state.dt))))
-    solver = Solver(dt=base.dt, dt_safety=base.dt_safety, mass_scaling_dt=base.mass_scaling_dt,
-                    damping_alpha=0.0, energy_every=every, contact_search_every=base.contact_search_every)
+    solver = dataclasses.replace(pre.solver, damping_alpha=0.0, energy_every=every)
     st = State(loaded.state.mesh, pre.spring.material, road_loads(loaded, curve), solver,
                contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
     st.continue_from(loaded.state)
@@ -212,7 +207,7 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     ts = ta[0]
     z = {name: np.interp(ts, t, h[:, j]) for name, j in (("z_axle", 1), ("z_body", 2), ("z_seat", 3))}
     sig = dict(time_s=ts, road_m=curve(ts), **z, acc_axle=acc[0], acc_body=acc[1], acc_seat=acc[2],
-               spring_force_N=None, friction_J=np.interp(ts, t, h[:, 7]))
+               friction_J=np.interp(ts, t, h[:, 7]))
     sig["spring_force_N"] = _spring_force(loaded, sig)
     keep = ts >= t_skip
     metrics = (comfort_metrics(ts[keep], sig["acc_axle"][keep], sig["acc_body"][keep], sig["acc_seat"][keep],
@@ -224,12 +219,10 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
                             seed=road.seed, fade_s=fade), t_skip_s=t_skip, friction_J=float(e["friction_J"]),
                   balance_error_J=float(e["balance_error_J"]), comfort=metrics, static=loaded.report)
     if out is not None:
-        with CSVAppender(out / "signals.csv", SIGNAL_COLUMNS,
-                         header_comment=f"road run {label}: z from static equilibrium (m, up), accelerations "
-                                        f"m/s^2, spring force = body weight + change (N)") as csv:
-            for row in zip(*(sig[c] for c in SIGNAL_COLUMNS)):
-                csv.append(dict(zip(SIGNAL_COLUMNS, row)))
-        (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2))
+        write_csv(out / "signals.csv", {c: sig[c] for c in SIGNAL_COLUMNS},
+                  header_comment=f"road run {label}: z from static equilibrium (m, up), accelerations m/s^2, "
+                                 f"spring force on the body (N)")
+        (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     report["signals"] = sig
     return report
 
@@ -243,15 +236,3 @@ def _spring_force(loaded, sig):
             - v.seat_damping_cs * np.gradient(seat_travel, sig["time_s"]))      # compression force of the seat
     damper = v.suspension_damping_c * np.gradient(sig["z_body"] - sig["z_axle"], sig["time_s"])
     return v.body_mass * (sig["acc_body"] + GRAVITY) + seat + damper
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
