@@ -170,51 +170,84 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
                 vtu_output=vtu_overhead(samples=vtu_samples, repeats=repeats))
 
 
-def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, friction="dry_clean",
-                    simulated_s=None, state=None, warmup_samples=2):
-    """Wall time per simulated second of the test stand (``stages.stand_test``'s State, sampler and
-    run loop) from the preloaded spring, over ``simulated_s`` (default a tenth of the half-cycle ramp:
-    a full quasi-static cycle of the default spring takes many minutes). state: a saved preload
-    (``stages.save_stage``) to reuse; computed and saved there if missing or not matching."""
+def _stand_preload(spring, solver, state):
+    """The frictionless preload of ``spring`` with ``solver``: from ``state`` (.npz) if it was saved with
+    them, else computed (and saved there). Returns (Preloaded, reused)."""
     from pathlib import Path
 
-    from .contact import Friction, friction_preset
-    from .solver import run
-    from .spring import load_spring
-    from .stages import StageMismatch, load_stage, preload, save_stage, stand_state
+    from .contact import Friction
+    from .stages import StageMismatch, load_stage, preload, save_stage
 
-    spring = load_spring(spring_file)
-    pre = None
     if state is not None and Path(state).exists():
         try:
-            pre = load_stage(state, spring=spring, friction=Friction(0.0))
+            return load_stage(state, spring=spring, friction=Friction(0.0), solver=solver), True
         except StageMismatch:
-            pre = None
-    reused = pre is not None
-    if pre is None:
-        pre = preload(spring)
-        if state is not None:
-            save_stage(pre, state)
-    st, duration, t_ramp, every, hist, sample = stand_state(pre, amplitude, frequency, 1, offset,
-                                                           friction_preset(friction))
-    simulated_s = simulated_s or 0.1 * t_ramp
-    st.advance(warmup_samples * every)                # kernels compiled / loaded outside the timing
-    step0 = st.step
-    t0 = time.perf_counter()
-    run(st, simulated_s, progress=False, on_sample=sample, label="stand bench")
-    wall = time.perf_counter() - t0
-    steps = st.step - step0
-    ts = st.ts
+            pass
+    pre = preload(spring, solver=solver)
+    if state is not None:
+        save_stage(pre, state)
+    return pre, False
+
+
+def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, friction="dry_clean",
+                    simulated_s=None, state=None, scalings=("none", "auto"), mesh=None, warmup_samples=2):
+    """The test stand (``stages.stand_test``'s State, sampler and run loop) from the preloaded spring, once
+    per scaling (``stages.quasi_static_solver``: default the unscaled model and the default fibre-scaled
+    one) on the same stroke: the half-cycle ramp and one cycle, or with ``simulated_s`` only that much of
+    the ramp (no loop then). state: a saved preload (.npz) of the first scaling, reused if it matches and
+    written otherwise; the others' beside it (``pre.auto.npz``). Each run reports its step, added mass,
+    wall time per simulated second, real-time factor, preload wall time and, over a whole cycle, loop
+    area, dynamic stiffness and inertial force with their change against the first run. mesh: other mesh
+    divisions (keys of study.ROAD_MESH), default the spring file's."""
+    from pathlib import Path
+
+    from .contact import friction_preset
+    from .solver import run
+    from .spring import load_spring
+    from .stages import _last_cycle, quasi_static_solver, stand_state
+    from .study import remesh
+
+    spring = load_spring(spring_file)
+    spring = spring if mesh is None else remesh(spring, mesh)
+    rows = []
+    for k, scaling in enumerate(scalings):
+        path = None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{scaling}.npz")
+        t0 = time.perf_counter()
+        pre, reused = _stand_preload(spring, quasi_static_solver(scaling), path)
+        preload_total = time.perf_counter() - t0          # with the State's set-up and the fibre planner
+        st, duration, t_ramp, every, _, record = stand_state(pre, amplitude, frequency, 1, offset,
+                                                             friction_preset(friction), keep_history=False)
+        st.advance(warmup_samples * every)            # kernels compiled / loaded outside the timing
+        step0, t_start = st.step, st.time
+        t0 = time.perf_counter()
+        run(st, simulated_s or duration - t_start, progress=False, on_sample=record, label="stand bench")
+        wall = time.perf_counter() - t0
+        steps, simulated = st.step - step0, st.time - t_start
+        ts = st.ts
+        cycle = _last_cycle(np.array(record.last), amplitude, frequency, t_ramp) if simulated_s is None else {}
+        rows.append(dict(scaling=scaling, dt_s=st.dt, dt_critical_s=ts.dt_critical, dt_stable_s=ts.dt_stable,
+                         mass_scaling=st.solver.mass_scaling_dt is not None, fibre_scaling_dt=st.solver.fibre_scaling_dt,
+                         added_mass_kg=ts.added_mass, added_mass_percent=float(ts.added_mass_percent),
+                         fibre_inertia_kg=ts.fibre["inertia_kg"] if ts.fibre else 0.0, simulated_s=simulated,
+                         steps=steps, sample_every=every, wall_s=wall, wall_s_per_simulated_s=wall / simulated,
+                         real_time_factor=simulated / wall, steps_per_s=steps / wall,
+                         element_cycles_per_s=steps * st.n_elements / wall, cycle_simulated_s=duration,
+                         cycle_wall_s_estimate=duration * wall / simulated, preload_wall_s=pre.report["wall_s"],
+                         preload_total_s=preload_total,
+                         preload_steps=pre.report["steps"], preload_reused=reused,
+                         **{key: cycle.get(key) for key in ("loop_area_J", "friction_J_cycle", "dynamic_stiffness_N_m",
+                                                            "loss_angle_deg", "force_amplitude_N",
+                                                            "inertial_amplitude_N", "inertial_ratio")}))
+    base = rows[0]
+    for r in rows:
+        r["speedup"] = base["wall_s_per_simulated_s"] / r["wall_s_per_simulated_s"]
+        for key, name in (("loop_area_J", "loop_area"), ("dynamic_stiffness_N_m", "dynamic_stiffness")):
+            r[f"{name}_change_percent"] = None if r[key] is None else 100 * (r[key] / base[key] - 1)
     return dict(spring=str(spring_file), elements=st.n_elements, nodes=st.n_nodes,
                 slave_nodes=int(len(st.contact_data["sl_node"])), loop=st.loop, friction=friction,
-                frequency_hz=frequency, amplitude_m=amplitude, offset_m=offset, dt_s=st.dt,
-                dt_critical_s=ts.dt_critical, mass_scaling=st.solver.mass_scaling_dt is not None,
-                added_mass_kg=ts.added_mass, added_mass_percent=float(ts.added_mass_percent),
-                simulated_s=simulated_s, part_of_run="start of the ramp to the low point",
-                steps=steps, sample_every=every, wall_s=wall, wall_s_per_simulated_s=wall / simulated_s,
-                steps_per_s=steps / wall, element_cycles_per_s=steps * st.n_elements / wall,
-                cycle_simulated_s=duration, cycle_wall_s_estimate=duration * wall / simulated_s,
-                preload_wall_s=pre.report["wall_s"], preload_reused=reused)
+                frequency_hz=frequency, amplitude_m=amplitude, offset_m=offset,
+                part_of_run="ramp and one cycle" if simulated_s is None else "start of the ramp to the low point",
+                runs=rows)
 
 
 # comfort metrics whose change a scaled road run reports (key A8 for A8_m_s2, as the JSON always had)

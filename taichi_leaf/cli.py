@@ -170,12 +170,17 @@ def _bench(args):
     _init(args)
     if args.stand:
         from .bench import stand_benchmark
-        r = stand_benchmark(args.spring, frequency=args.frequency, simulated_s=args.simulated_s, state=args.state)
-        print(dumps_json(r) if args.json else
-              f"stand {r['spring']}: {r['elements']} hex8, dt {r['dt_s']:.4g} s, added mass "
-              f"{r['added_mass_kg']:.3g} kg, {r['frequency_hz']} Hz: {r['wall_s_per_simulated_s']:.4g} s wall per "
-              f"simulated s, {r['steps_per_s']:.4g} steps/s, {r['element_cycles_per_s'] / 1e6:.3g} M element-cycles/s "
-              f"(measured over {r['simulated_s']:.4g} s; one cycle ~{r['cycle_wall_s_estimate']:.0f} s wall)")
+        r = stand_benchmark(args.spring, frequency=args.frequency, amplitude=args.amplitude, offset=args.offset,
+                            simulated_s=args.simulated_s, state=args.state)
+        print(dumps_json(r) if args.json else "\n".join(
+            f"stand {r['spring']}: {r['elements']} hex8, {r['frequency_hz']:g} Hz, {r['part_of_run']}, scaling "
+            f"{x['scaling']}: dt {x['dt_s']:.4g} s, added mass {x['added_mass_kg']:.3g} kg "
+            f"({x['added_mass_percent']:.0f} %): {x['wall_s_per_simulated_s']:.4g} s wall per simulated s "
+            f"({x['speedup']:.2f} x the first), {x['wall_s']:.1f} s; preload {x['preload_wall_s']:.1f} s" + (
+                "" if x["loop_area_J"] is None else
+                f"; loop area {x['loop_area_J']:.4g} J ({x['loop_area_change_percent']:+.2f} %), dynamic stiffness "
+                f"{x['dynamic_stiffness_N_m']:.4g} N/m ({x['dynamic_stiffness_change_percent']:+.2f} %), inertial "
+                f"force {100 * x['inertial_ratio']:.2f} % of the clamp force") for x in r["runs"]))
         return 0
     if args.road:
         from .bench import road_benchmark
@@ -442,7 +447,8 @@ def build_parser():
     p.add_argument("--contact", action="store_true",
                    help="contact benchmark instead: two plates with SIZES interface faces, and a spring")
     p.add_argument("--spring", default=str(MESHES / "default_7leaf.toml"), help="spring file of --contact, --stand, --road")
-    p.add_argument("--stand", action="store_true", help="stand test instead: wall s per simulated s on SPRING")
+    p.add_argument("--stand", action="store_true", help="stand test instead: ramp and one cycle of SPRING (+-5 mm "
+                   "about 10 mm, dry_clean), unscaled and fibre-scaled (the default): wall s, loop area, stiffness")
     p.add_argument("--road", action="store_true", help="road run instead: real-time factor on SPRING (study mesh), "
                    "--simulated-s of road (default 2): unscaled, fibre-scaled (study default or "
                    "--fibre-scaling-dt) and, with --mass-scaling-dt, mass-scaled, on the same road")
@@ -452,9 +458,12 @@ def build_parser():
     p.add_argument("--profile", action="store_true",
                    help="with --road: per-step profile (elements / contact / search / bodies / nodes)")
     p.add_argument("--frequency", type=_number(), default=2.0, help="stand frequency, Hz")
+    p.add_argument("--amplitude", type=_number(), default=0.005, help="stand amplitude, m")
+    p.add_argument("--offset", type=_number(positive=False), default=0.01, help="stand mean clamp displacement, m")
     p.add_argument("--simulated-s", type=_number(), default=None,
-                   help="time measured (--stand default: 10 %% of the ramp; --road default 2 s)")
-    p.add_argument("--state", default=None, help="saved preload (.npz) to reuse, or to write if missing")
+                   help="time measured (--stand default: ramp and one cycle; --road default 2 s)")
+    p.add_argument("--state", default=None, help="--stand: saved unscaled preload (.npz) to reuse, or to write if "
+                   "missing (the scaled one beside it: PRE.auto.npz)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=cmd_bench)
 

@@ -9,6 +9,8 @@ A stand run (the only kind so far; the road run comes with the vehicle coupling)
     out = "runs/stand"               # optional, relative to the working directory
     state = "stand_small_pre.npz"    # optional, relative to this file: the preload is reused from it if
                                      # it was saved for this spring and friction, else computed and saved
+    scaling = "auto"                 # optional: fibre mass scaling of the quasi-static stages ("auto": to
+                                     # 5 us or what the spring allows), "none", or a target step in s
 
     [stand]
     amplitude = 0.002                # m, clamp motion up and down
@@ -27,9 +29,9 @@ from .checkpoint import EVERY_S, Checkpoints, Resume, fingerprint
 from .contact import Friction, friction_preset
 from .files import read_toml, write_json
 from .spring import load_spring
-from .stages import SAMPLES_PER_CYCLE
+from .stages import SAMPLES_PER_CYCLE, SCALINGS
 
-_KEYS = {"run": {"kind", "spring", "friction", "out", "state"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
+_KEYS = {"run": {"kind", "spring", "friction", "out", "state", "scaling"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
 
 
 def _fail(path, msg):
@@ -119,6 +121,10 @@ def load_run(path, extra=None, kinds=("stand",)):
     state = run.get("state")
     if state is not None and not (isinstance(state, str) and state.endswith(".npz")):
         _fail(path, f"[run] state = {state!r}: must be a file name ending in .npz")
+    scaling = run.get("scaling", "auto")
+    if scaling not in SCALINGS and (isinstance(scaling, bool) or not isinstance(scaling, (int, float))
+                                    or not (math.isfinite(scaling) and scaling > 0)):
+        _fail(path, f"[run] scaling = {scaling!r}: use {' or '.join(map(repr, SCALINGS))} or a step in s (> 0)")
     spring = _spring(path, run)
     dt = step_estimate(spring)
     if frequency * SAMPLES_PER_CYCLE * dt > 1:
@@ -126,24 +132,27 @@ def load_run(path, extra=None, kinds=("stand",)):
                     f"record's samples per cycle) and this mesh's step is about {dt:.2g} s: at most "
                     f"{1 / (SAMPLES_PER_CYCLE * dt):.3g} Hz")
     return dict(kind="stand", spring=spring, friction=friction, out=out, amplitude=amplitude, frequency=frequency,
-                cycles=cycles, offset=offset, state=None if state is None else path.parent / state, tables=data)
+                cycles=cycles, offset=offset, state=None if state is None else path.parent / state, scaling=scaling,
+                tables=data)
 
 
 def preload_for(cfg):
-    """The preload of a run: from cfg['state'] if that file was saved for this spring and friction, else
-    computed (and saved there if given). Returns (Preloaded, note for the report)."""
-    from .stages import StageMismatch, load_stage, preload, save_stage
+    """The preload of a run: from cfg['state'] if that file was saved for this spring, friction and scaling,
+    else computed (and saved there if given). Returns (Preloaded, note for the report)."""
+    from .stages import StageMismatch, load_stage, preload, quasi_static_solver, save_stage
 
     path = cfg.get("state")
+    solver = quasi_static_solver(cfg.get("scaling", "auto"))
     why = "no state file given"
     if path is not None and Path(path).exists():
         try:
-            return load_stage(path, spring=cfg["spring"], friction=cfg["friction"]), dict(path=str(path), reused=True)
+            return (load_stage(path, spring=cfg["spring"], friction=cfg["friction"], solver=solver),
+                    dict(path=str(path), reused=True))
         except StageMismatch as e:
             why = f"not reused: {e}"
     elif path is not None:
         why = "not there yet"
-    pre = preload(cfg["spring"], friction=cfg["friction"])
+    pre = preload(cfg["spring"], friction=cfg["friction"], solver=solver)
     if path is not None:
         save_stage(pre, path)
     return pre, dict(path=None if path is None else str(path), reused=False, note=why)

@@ -38,6 +38,27 @@ from .spring import (Leaf, SNCurve, Spring, build_mesh, centre_gaps, rate_steppe
                      spring_mass, surface_height)
 
 SAMPLES_PER_CYCLE = 200      # stand record points per cycle (each a whole number of time steps apart)
+# Quasi-static stages' fibre mass scaling (mass_scaling): this target or what the spring allows
+# (Solver.fibre_scaling_fit); default spring: file mesh 2.0 us (unscaled 0.90), study mesh 5.0 us (1.81).
+QUASI_STATIC_FIBRE_DT = 5.0e-6
+SCALINGS = ("auto", "none")
+
+
+def quasi_static_solver(scaling="auto"):
+    """Solver of the preload, static rate and stand stages (energy samples every 200 steps in the preload).
+
+    scaling "auto": fibre mass scaling to QUASI_STATIC_FIBRE_DT or what the spring allows; "none": the
+    lumped mass; a number: fibre scaling to that step (s), refused if the spring cannot reach it.
+    Conventional (added) mass is not used: at a fixed stand frequency it raises the inertial force by the
+    mass factor (stand_small at 20 Hz, mass x 7: 4.4 % of the clamp force against 0.6 %), and a dynamic
+    relaxation needs as many steps with it as without (every frequency falls alike)."""
+    if scaling == "none":
+        return Solver(energy_every=200)
+    if scaling == "auto":
+        return Solver(energy_every=200, fibre_scaling_dt=QUASI_STATIC_FIBRE_DT, fibre_scaling_fit=True)
+    if isinstance(scaling, bool) or not isinstance(scaling, (int, float)) or not scaling > 0:
+        raise ValueError(f"scaling={scaling!r}: use 'auto', 'none' or a fibre-scaled step in s (> 0)")
+    return Solver(energy_every=200, fibre_scaling_dt=float(scaling))
 
 
 @dataclass
@@ -187,6 +208,13 @@ def clamp_force(st):
     return float(st.reaction("clamp_top")[2] + st.reaction("clamp_bottom")[2])
 
 
+def momentum_z(st):
+    """Vertical momentum of the spring (N s): sum of m v_z over the nodes, lumped masses (the fibre scaling's
+    added inertia has zero column sums and adds none). Its rate is the net vertical force on the spring,
+    zero in quasi-static equilibrium: the force its inertia takes."""
+    return float(st.node_mass @ st.velocities()[:, 2])
+
+
 def tip_pressure(st, spring):
     """Where the interleaf contact force is highest, per leaf pair (k on k+1).
 
@@ -316,7 +344,7 @@ def save_stage(pre, path):
     return path
 
 
-def load_stage(path, spring=None, friction=None):
+def load_stage(path, spring=None, friction=None, solver=None):
     """Rebuild a ``Preloaded`` saved by ``save_stage`` (``stage_from``). Raises ValueError if the file is
     not a stage file."""
     path = Path(path)
@@ -328,13 +356,13 @@ def load_stage(path, spring=None, friction=None):
         raise ValueError(f"{path}: not a saved stage (.npz from save_stage): {e}") from None
     if meta.get("format") != STAGE_FORMAT:
         raise ValueError(f"{path}: format {meta.get('format')!r}, expected {STAGE_FORMAT!r}")
-    return stage_from(meta, data, path, spring, friction)
+    return stage_from(meta, data, path, spring, friction, solver)
 
 
-def stage_from(meta, data, path, spring=None, friction=None):
+def stage_from(meta, data, path, spring=None, friction=None, solver=None):
     """The ``Preloaded`` of ``stage_content``'s (meta, arrays): the State rebuilt from the saved spring
     and settings, its state arrays restored. The mesh built now must hash as the saved one. With
-    ``spring`` / ``friction`` given, the stage must have been saved for them. Raises StageMismatch
+    ``spring`` / ``friction`` / ``solver`` given, the stage must have been saved with them. Raises StageMismatch
     (names ``path`` and what differs)."""
     sd = dict(meta["spring"])
     saved_spring = Spring(**{**sd, "leaves": tuple(Leaf(**leaf) for leaf in sd["leaves"]),
@@ -346,6 +374,9 @@ def stage_from(meta, data, path, spring=None, friction=None):
                             f"(differs in: {', '.join(diff)})")
     if friction is not None and friction != saved_friction:
         raise StageMismatch(f"{path}: saved with friction {saved_friction}, not {friction}")
+    if solver is not None and asdict(solver) != meta["solver"]:
+        diff = [k for k, v in asdict(solver).items() if meta["solver"].get(k) != v]
+        raise StageMismatch(f"{path}: saved with other solver settings (differs in: {', '.join(diff)})")
     mesh = spring_mesh(saved_spring)
     if mesh_hash(mesh) != meta["mesh_hash"]:
         raise StageMismatch(f"{path}: the mesh of spring {saved_spring.name!r} built now ({mesh.n_elements} hex8, "
@@ -421,7 +452,8 @@ class StandRecord:
     area, stiffness), the peak strain energy and, with ``keep``, the whole history (the diagnosis fits it):
     memory independent of the number of cycles."""
 
-    ROW = ("time_s", "deflection_m", "force_N", "friction_J", "damping_J", "strain_J", "kinetic_J", "external_work_J")
+    ROW = ("time_s", "deflection_m", "force_N", "friction_J", "damping_J", "strain_J", "kinetic_J", "external_work_J",
+           "momentum_z_Ns")
 
     def __init__(self, clamp, d0, last_from, csv=None, keep=False):
         self.clamp, self.d0, self.last_from, self.csv = clamp, d0, last_from, csv
@@ -431,7 +463,7 @@ class StandRecord:
     def __call__(self, st, e):
         row = (st.time, float(st.displacements()[self.clamp, 2].mean() - self.d0), clamp_force(st), e["friction_J"],
                e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"],
-               e["external_work_J"])
+               e["external_work_J"], momentum_z(st))
         if self.csv:
             self.csv.append((row[1], row[2], row[0]))
         if self.history is not None:
@@ -490,11 +522,16 @@ def _last_cycle(rows, amplitude, frequency, t_ramp):
     w = 2 * np.pi * frequency * (t - t_ramp) - np.pi / 2          # phase of the clamp motion's sine
     A = np.column_stack([np.ones_like(w), np.sin(w), np.cos(w)])
     c = np.linalg.lstsq(A, f, rcond=None)[0]
+    cp = np.linalg.lstsq(A, rows[:, 8], rcond=None)[0]      # momentum, smooth: no chatter aliased
+    force_amplitude = math.hypot(c[1], c[2])
+    inertial = 2 * np.pi * frequency * math.hypot(cp[1], cp[2])   # first harmonic of its rate
     return dict(loop_area_J=float(rows[-1, 7] - rows[0, 7]), loop_area_sampled_J=float(np.trapezoid(f, d)),
                 friction_J_cycle=float(rows[-1, 3] - rows[0, 3]), damping_J_cycle=float(rows[-1, 4] - rows[0, 4]),
                 secant_stiffness_N_m=float(np.ptp(f) / np.ptp(d)),
                 dynamic_stiffness_N_m=float(math.hypot(c[1], c[2]) / amplitude),
-                loss_angle_deg=float(math.degrees(math.atan2(c[2], c[1]))), kinetic_max_last_J=float(rows[:, 6].max()))
+                loss_angle_deg=float(math.degrees(math.atan2(c[2], c[1]))), kinetic_max_last_J=float(rows[:, 6].max()),
+                force_amplitude_N=float(force_amplitude), force_peak_N=float(np.abs(f).max()),
+                inertial_amplitude_N=float(inertial), inertial_ratio=float(inertial / force_amplitude))
 
 
 def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t_ramp=None, out_dir=None,
@@ -544,7 +581,8 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
         if csv:
             csv.close()
     last = dict.fromkeys(("loop_area_J", "loop_area_sampled_J", "friction_J_cycle", "damping_J_cycle",
-                          "secant_stiffness_N_m", "dynamic_stiffness_N_m", "loss_angle_deg", "kinetic_max_last_J"))
+                          "secant_stiffness_N_m", "dynamic_stiffness_N_m", "loss_angle_deg", "kinetic_max_last_J",
+                          "force_amplitude_N", "force_peak_N", "inertial_amplitude_N", "inertial_ratio"))
     if status == "done":
         last = _last_cycle(np.array(record.last), amplitude, frequency, t_ramp)
     h = None if record.history is None else np.array(record.history)

@@ -106,6 +106,7 @@ def test_run_stand_file_writes_loop_and_report(tmp_path, capsys):
     s = report["stand"]
     assert s["loop_area_J"] == pytest.approx(s["friction_J_cycle"], rel=0.02)   # loop = friction energy
     assert report["preload"]["residual_kinetic_ratio"] < 1e-6
+    assert s["dt_s"] > 2 * 0.755e-6      # a run file's default: fibre-scaled (unscaled step 0.755 us, scaled 2.21)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -114,6 +115,8 @@ def test_run_stand_file_writes_loop_and_report(tmp_path, capsys):
     ('[run]\nkind = "raod"\nspring = "x.toml"\n', "must be one of stand, road"),
     ('[run]\nkind = "road"\nspring = "x.toml"\n', "x.toml"),
     ('[run]\nkind = "stand"\nspring = "x.toml"\n[stand]\namplitude = -1\nfrequency = 1\n', "amplitude = -1"),
+    ('[run]\nkind = "stand"\nspring = "x.toml"\nscaling = "fast"\n[stand]\namplitude = 0.001\nfrequency = 1\n',
+     "[run] scaling = 'fast'"),
 ])
 def test_run_file_errors_name_the_key(tmp_path, capsys, text, message):
     run = tmp_path / "bad.toml"

@@ -231,8 +231,75 @@ def test_stand_benchmark_reuses_the_saved_preload_and_counts_the_steps(stand_pre
 
     path = stages.save_stage(stand_preloaded, tmp_path / "pre.npz")
     r = stand_benchmark(MESHES / "stand_small.toml", frequency=20.0, amplitude=1e-3, offset=1e-3, simulated_s=2e-3,
-                        state=path)
-    assert r["preload_reused"] and not r["mass_scaling"] and r["added_mass_kg"] == 0.0
-    assert r["steps"] == round(2e-3 / r["dt_s"]) and r["elements"] == stand_preloaded.state.n_elements
-    assert r["element_cycles_per_s"] == pytest.approx(r["steps_per_s"] * r["elements"])
-    assert r["wall_s_per_simulated_s"] == pytest.approx(r["wall_s"] / 2e-3)
+                        state=path, scalings=("none",))
+    (x,) = r["runs"]
+    assert x["preload_reused"] and not x["mass_scaling"] and x["added_mass_kg"] == 0.0 and x["loop_area_J"] is None
+    assert x["steps"] == round(2e-3 / x["dt_s"]) and r["elements"] == stand_preloaded.state.n_elements
+    assert x["element_cycles_per_s"] == pytest.approx(x["steps_per_s"] * r["elements"])
+    assert x["wall_s_per_simulated_s"] == pytest.approx(x["wall_s"] / x["simulated_s"])
+    assert x["simulated_s"] == pytest.approx(2e-3, abs=x["dt_s"])
+
+
+@pytest.fixture(scope="module")
+def scaled_preloaded():
+    return stages.preload(load_spring(MESHES / "stand_small.toml"), solver=stages.quasi_static_solver("auto"))
+
+
+def test_fibre_scaled_stand_keeps_the_loop_and_adds_no_inertia_unlike_added_mass(scaled_preloaded, preset_loops):
+    """Issue 11 item 4: the quasi-static stages fibre-scaled (no added mass) against the unscaled model on
+    the same stroke (dry_clean, +-1 mm about 2 mm at 20 Hz, the last of 2 cycles); conventional mass scaling
+    to the same step beside them, to show what the inertial-force measure sees."""
+    from taichi_leaf.config import Solver
+
+    ref = preset_loops["dry_clean"]
+    spring = load_spring(MESHES / "stand_small.toml")
+    fibre = stages.stand_test(scaled_preloaded, amplitude=1e-3, friction=friction_preset("dry_clean"), **STAND)
+    massed = stages.preload(spring, solver=Solver(energy_every=200, mass_scaling_dt=fibre["dt_s"]))
+    mass = stages.stand_test(massed, amplitude=1e-3, friction=friction_preset("dry_clean"), **STAND)
+    factor = 1 + massed.state.ts.added_mass_percent / 100
+    for name, r in (("unscaled", ref), ("fibre", fibre), ("mass", mass)):
+        print(f"\nstand stand_small dry_clean {name}: dt {r['dt_s']:.3g} s, loop area {r['loop_area_J']:.5g} J "
+              f"({r['loop_area_J'] / ref['loop_area_J'] - 1:+.3%}), dynamic stiffness {r['dynamic_stiffness_N_m']:.5g} "
+              f"N/m ({r['dynamic_stiffness_N_m'] / ref['dynamic_stiffness_N_m'] - 1:+.3%}), inertial force "
+              f"{r['inertial_amplitude_N']:.4g} N = {r['inertial_ratio']:.3%} of the clamp force "
+              f"{r['force_amplitude_N']:.4g} N (first harmonics), {r['wall_s']:.1f} s")
+    print(f"mass scaling: total mass x {factor:.3f}")
+    # The planner reached a step well above the unscaled one (2.9x measured; 2.5x leaves margin for the
+    # planner's rounding), with no added mass.
+    assert fibre["dt_s"] > 2.5 * ref["dt_s"] and scaled_preloaded.state.ts.added_mass == 0.0
+    # Issue's 2 %: the loop area (friction work) of the scaled model.
+    assert fibre["loop_area_J"] == pytest.approx(ref["loop_area_J"], rel=0.02)
+    # Issue's 1 %: the inertial force (first harmonic of the momentum's rate) against the clamp force's.
+    assert ref["inertial_ratio"] < 0.01 and fibre["inertial_ratio"] < 0.01
+    # The added relative inertia of the fibres has zero row sums: the quasi-static motion (rigid through
+    # each fibre) has the unscaled momentum; 5 %: what ringing and stick-slip leave in the first harmonic.
+    assert fibre["inertial_amplitude_N"] == pytest.approx(ref["inertial_amplitude_N"], rel=0.05)
+    # Added mass at the same step multiplies the inertia of the same motion by the mass factor (within 10 %:
+    # the factor is the total mass's, the added mass is spread almost uniformly) and breaks the 1 %.
+    assert mass["inertial_amplitude_N"] == pytest.approx(factor * ref["inertial_amplitude_N"], rel=0.10)
+    assert mass["inertial_ratio"] > 0.01
+
+
+def test_bench_stand_cli_runs_unscaled_and_scaled_on_the_same_stroke(stand_preloaded, scaled_preloaded, tmp_path,
+                                                                    capsys):
+    """`taichi-leaf bench --stand` wiring (no timing asserted): both saved preloads reused, one cycle each."""
+    import json
+
+    from taichi_leaf.cli import main
+
+    stages.save_stage(stand_preloaded, tmp_path / "pre.npz")
+    stages.save_stage(scaled_preloaded, tmp_path / "pre.auto.npz")
+    assert main(["bench", "--stand", "--spring", str(MESHES / "stand_small.toml"), "--frequency", "50",
+                 "--amplitude", "1e-3", "--offset", "2e-3", "--state", str(tmp_path / "pre.npz"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    none, auto = r["runs"]
+    assert (none["scaling"], auto["scaling"]) == ("none", "auto") and none["preload_reused"] and auto["preload_reused"]
+    assert none["added_mass_kg"] == auto["added_mass_kg"] == 0.0 and auto["dt_s"] > 2.5 * none["dt_s"]
+    for x in (none, auto):
+        assert x["simulated_s"] == pytest.approx(x["cycle_simulated_s"] - 2 * x["sample_every"] * x["dt_s"],
+                                                 abs=x["dt_s"])
+        assert x["real_time_factor"] == pytest.approx(x["simulated_s"] / x["wall_s"])
+        assert x["steps"] == round(x["simulated_s"] / x["dt_s"])
+    # (50 Hz, 1/6 of the first mode: inertia 4 % of the clamp force; the 1 % check is the test above at 20 Hz)
+    assert none["loop_area_change_percent"] == 0.0 and abs(auto["loop_area_change_percent"]) < 2.0
+    assert main(["bench", "--stand", "--help"]) == 0 and "--amplitude" in capsys.readouterr().out
