@@ -6,6 +6,7 @@ The Taichi backend is chosen here and only here (``--arch``), for the commands t
 import argparse
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -15,6 +16,7 @@ from .checkpoint import EVERY_S
 from .files import dumps_json, out_dir, out_file, read_toml, write_json
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
+SWEEPS = ("study", "uncertainty")       # the commands that run a sweep (taichi_leaf.sweep)
 
 
 def _init(args):
@@ -72,20 +74,34 @@ def _run_kind(path):
     return run.get("kind") if isinstance(run, dict) else None
 
 
+def _sweep_out(args, inputs):
+    """The out folder of a sweep command: with --resume the folder as it is (its sweep.json is checked), else
+    an empty one (``out_dir``)."""
+    if args.resume and args.overwrite:
+        raise ValueError("--resume continues the sweep in --out, --overwrite would clear it: give one of them")
+    return Path(args.out) if args.resume else out_dir(args.out, args.overwrite, inputs=inputs)
+
+
+def _where(args):
+    return f"the Dask cluster at {args.scheduler}" if args.scheduler else \
+        f"{args.jobs or os.cpu_count()} local worker processes"
+
+
 def cmd_study(args):
-    """The paper's Table 5: 3 surface conditions x 3 road classes at 20 m/s, in parallel processes."""
+    """The paper's Table 5: 3 surface conditions x 3 road classes at 20 m/s, a sweep on a Dask cluster."""
     from .study import study
 
     duration = args.duration if args.duration is not None else 2.5 if args.quick else 20.0
     frictions, classes = args.frictions.split(","), args.classes.split(",")
-    out_dir(args.out, args.overwrite, inputs=[args.spring])
+    _sweep_out(args, [args.spring])
     print(f"study: {args.spring}, {len(frictions)} x {len(classes)} x {args.seeds} seed(s) cases, {duration} s of "
-          f"road each at 20 m/s, seeds {args.seed}..{args.seed + args.seeds - 1}, "
-          f"{args.jobs} processes; files in {args.out}", flush=True)
+          f"road each at 20 m/s, seeds {args.seed}..{args.seed + args.seeds - 1}, on {_where(args)}; files in "
+          f"{args.out}", flush=True)
     rows = study(args.spring, args.out, duration=duration, seed=args.seed, seeds=args.seeds, jobs=args.jobs,
-                 arch=args.arch,
-                 fade=args.fade, skip=args.skip, frictions=frictions, classes=classes,
-                 mass_scaling_dt=args.mass_scaling_dt, fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto")
+                 arch=args.arch, fade=args.fade, skip=args.skip, frictions=frictions, classes=classes,
+                 mass_scaling_dt=args.mass_scaling_dt,
+                 fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto",
+                 scheduler=args.scheduler, resume=args.resume)
     print(Path(args.out, "table5.md").read_text())
     print(Path(args.out, "paired.md").read_text())
     rtf = sorted(r["real_time_factor"] for r in rows)
@@ -380,6 +396,18 @@ def _number(kind=float, positive=True):
     return parse
 
 
+def sweep_options(p):
+    """--jobs, --scheduler, --resume of the commands that run a sweep (taichi_leaf.sweep)."""
+    p.add_argument("--jobs", type=_number(int), default=None,
+                   help="local Dask worker processes, one thread each (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="send the sweep to the Dask cluster at ADDRESS (e.g. tcp://host:8786) instead of a "
+                        "local one; its workers need taichi-leaf and, for the case folders, the --out path")
+    p.add_argument("--resume", action="store_true",
+                   help="run only the cases --out has no result of (results/), for the same sweep definition "
+                        "(sweep.json; another one is refused)")
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="taichi-leaf", formatter_class=_Help, description="Explicit FE of multi-leaf "
                                  "springs with interleaf friction, suspension coupling and whole-body vibration.")
@@ -424,7 +452,7 @@ def build_parser():
     p.add_argument("--seeds", type=_number(int), default=1,
                    help="N road realisations, the same for every friction (common random numbers): Table 5 "
                         "with mean and 95 %% interval per cell, paired.csv / .md: paired friction differences")
-    p.add_argument("--jobs", type=_number(int), default=3, help="parallel processes (one per friction preset)")
+    sweep_options(p)
     p.add_argument("--fade", type=_number(positive=False), default=0.5, help="s, road fade-in")
     p.add_argument("--skip", type=_number(positive=False), default=None,
                    help="s left out of the metrics (default fade + 0.5)")
@@ -557,6 +585,9 @@ def _main(argv):
         if out is not None and out.is_dir():
             write_json(out / "report.json", dict(command=args.command, status="interrupted", signal=sig.name))
         print(f"taichi-leaf {args.command}: interrupted ({sig.name})", file=sys.stderr)
+        if getattr(args, "resume", None) is not None and args.command in SWEEPS:
+            print(f"the finished cases are in {Path(args.out) / 'results'}; the same command with --resume runs "
+                  f"the others", file=sys.stderr)
         return 128 + sig
     except (ValueError, OSError, KeyError) as e:
         print(f"taichi-leaf {args.command}: error: {e}", file=sys.stderr)

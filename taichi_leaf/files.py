@@ -4,6 +4,7 @@ path (the CLI turns it into exit code 2). No taichi here.
 
 import json
 import math
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -108,3 +109,15 @@ def dumps_json(obj):
 def write_json(path, obj):
     Path(path).write_text(dumps_json(obj) + "\n")
     return Path(path)
+
+
+def write_atomic(path, text):
+    """``text`` into ``path`` through a temporary file, synced and renamed: a kill leaves the old file or
+    the new one whole, never a part."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)

@@ -33,17 +33,15 @@ A road run file (``taichi-leaf run ROAD.toml``)::
     mass_scaling_dt = 2.5e-6         # s, instead: density raised where an element's stable step is below
                                      # (added mass reported; it also adds weight)
 
-The study runs every (friction, class, seed) case; each friction's preload and static load are done once by
-the worker process that then drives its roads, classes x seeds (the same road seeds for every friction:
-common random numbers, taichi_leaf.study_stats). Cases run in parallel processes.
+The study runs every (friction, class, seed) case as a sweep (taichi_leaf.sweep, Dask): each friction's
+preload and static load are done once, a setup task that its roads, classes x seeds, start from (the same
+road seeds for every friction: common random numbers, taichi_leaf.study_stats).
 """
 
 import dataclasses
-import math
+import hashlib
 import os
-import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -175,72 +173,68 @@ def run_road(cfg, out=None, progress=True, on_sample=None, resume=False, checkpo
 
 # ------------------------------------------------------------------------------------- the study
 
-def _worker_init(arch, queue):
-    """A worker stops on SIGTERM only, sent by the main process (SIGINT from a terminal reaches the whole
-    process group: the main process decides); it tells the main process its pid."""
-    import os
-    import signal
-
-    import taichi_leaf
-    from . import interrupt
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    interrupt.raise_on_sigterm()
-    queue.put(("pid", os.getpid()))
-    taichi_leaf.init(arch=arch)
-
-
-def _friction_cases(spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, scaling, queue):
-    """One worker: preload and static load with this friction, then each road class in turn; stopped (SIGTERM),
-    the rows of the cases done."""
-    results = []
-    try:
-        _cases(results, spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, scaling, queue)
-    except KeyboardInterrupt:       # SIGTERM from the main process outside a run: the cases done so far
-        pass
-    return results
-
-
-def _cases(results, spring_path, mesh, friction_name, classes, duration, seed, out, fade, skip, scaling, queue):
-    """_friction_cases' work: appends each finished case's row to ``results``."""
-    from .contact import friction_preset
-    from .spring import load_spring
-    from .vehicle import road_run
-
-    spring = remesh(load_spring(spring_path), mesh)
-    loaded = static_vehicle(spring, friction_preset(friction_name), Vehicle(), road_solver(*scaling))
-    pre = loaded.preloaded
-    for road_class, seed, case in _class_seeds(friction_name, classes, seed):
-        last = [0.0]
-
-        def tick(st, e, case=case, last=last):
-            if st.time - last[0] >= 0.02 or st.time >= duration - 1e-9:
-                queue.put(("progress", case, st.time - last[0]))
-                last[0] = st.time
-
-        rep = road_run(loaded, Road(road_class, SPEED, duration, seed), out_dir=Path(out) / "cases" / case,
-                       fade=fade, t_skip=skip, progress=False, label=case, on_sample=tick)
-        if rep["status"] != "done":       # stopped: its case folder says so, the next cases are not started
-            break
-        c = rep["comfort"]
-        results.append(dict(surface_condition=friction_name, road_class=road_class, seed=seed, case=case,
-                            **{k: c[k] for k in RMS_KEYS}, A8_m_s2=c["A8_m_s2"],
-                            T_percent=c["T_percent"], E_dB=c["E_dB"], E_dB_paper_convention=c["E_dB_paper_convention"],
-                            VDV_daily_m_s1_75=c["VDV_daily_m_s1_75"], wall_s=rep["wall_s"],
-                            real_time_factor=rep["real_time_factor"], dt_s=rep["dt_s"], friction_J=rep["friction_J"],
-                            added_mass_kg=rep["added_mass_kg"],
-                            static_deflection_m=loaded.report["static_deflection_m"],
-                            preload_wall_s=pre.report["wall_s"], static_wall_s=loaded.report["wall_s"]))
-
-
 RMS_KEYS = ("rms_axle_m_s2", "rms_body_m_s2", "rms_seat_m_s2")
+PROGRESS_S = 0.05       # s of simulated road between a case's progress reports
 
 
-def _class_seeds(friction_name, classes, seeds):
-    """(class, seed, case folder) of one worker's roads, classes x seeds: cases/<friction>_<class>/ with one
-    seed, cases/<friction>_<class>_s<seed>/ with several."""
-    seeds = (seeds,) if isinstance(seeds, int) else tuple(seeds)
-    return [(c, s, f"{friction_name}_{c}" + (f"_s{s}" if len(seeds) > 1 else "")) for c in classes for s in seeds]
+def _loaded(p):
+    """Sweep setup of road cases: preload and static load of the spring with one friction, as
+    ``vehicle.loaded_content`` (meta, arrays) that every road of that friction starts from."""
+    from .contact import Friction
+    from .spring import load_spring
+    from .vehicle import loaded_content
+
+    spring = remesh(load_spring(p["spring"]), p["mesh"])
+    return loaded_content(static_vehicle(spring, Friction(**p["friction"]), Vehicle(), road_solver(*p["scaling"])))
+
+
+def _road_case(p, base, progress, folder):
+    """Sweep case: one road (class, seed) from the loaded state ``base``; its files in ``folder``. Returns the
+    row: the case's tags, comfort metrics, cost and stage figures."""
+    from .vehicle import loaded_from, road_run
+
+    loaded = loaded_from(*base, "the sweep's setup")
+    last = [0.0]
+
+    def tick(st, e):
+        if st.time - last[0] >= PROGRESS_S:
+            progress(st.time - last[0])
+            last[0] = st.time
+
+    case = Path(folder).name
+    rep = road_run(loaded, Road(p["road_class"], SPEED, p["duration"], p["seed"]), out_dir=folder, fade=p["fade"],
+                   t_skip=p["skip"], progress=False, label=case, on_sample=tick)
+    if rep["status"] != "done":
+        raise RuntimeError(f"case {case}: road run {rep['status']} at t = {rep['simulated_s']:.6g} s")
+    c, pre = rep["comfort"], loaded.preloaded
+    return dict(**p["tags"], road_class=p["road_class"], seed=p["seed"], case=case,
+                **{k: c[k] for k in RMS_KEYS}, A8_m_s2=c["A8_m_s2"], T_percent=c["T_percent"], E_dB=c["E_dB"],
+                E_dB_paper_convention=c["E_dB_paper_convention"], VDV_daily_m_s1_75=c["VDV_daily_m_s1_75"],
+                wall_s=rep["wall_s"], real_time_factor=rep["real_time_factor"], dt_s=rep["dt_s"],
+                friction_J=rep["friction_J"], added_mass_kg=rep["added_mass_kg"],
+                static_deflection_m=loaded.report["static_deflection_m"], preload_wall_s=pre.report["wall_s"],
+                static_wall_s=loaded.report["wall_s"])
+
+
+def road_sweep(name, spring_path, frictions, classes, seeds, duration, mesh=None, fade=0.5, skip=None,
+               scaling=(None, "auto"), arch="cpu", tags=None):
+    """A ``sweep.Sweep`` of road runs: for every friction of ``frictions`` (case-name prefix -> Friction) one
+    setup (preload and static load, ``_loaded``) and from it every class x seed road (``_road_case``). Case keys
+    <prefix>_<class>, with several seeds <prefix>_<class>_s<seed>. ``tags`` (prefix -> dict) go into each row
+    (default: surface_condition = the prefix). Cost: simulated road s."""
+    from .sweep import Case, Sweep
+
+    spring_path = Path(spring_path).resolve()
+    mesh = ROAD_MESH if mesh is None else mesh
+    tags = tags or {k: dict(surface_condition=k) for k in frictions}
+    setups = {k: dict(spring=str(spring_path), mesh=mesh, friction=dataclasses.asdict(f), scaling=list(scaling))
+              for k, f in frictions.items()}
+    cases = tuple(Case(f"{k}_{c}" + (f"_s{s}" if len(seeds) > 1 else ""),
+                       dict(road_class=c, seed=s, duration=duration, fade=fade, skip=skip, tags=tags[k]), k, duration)
+                  for k in frictions for c in classes for s in seeds)
+    definition = dict(spring=str(spring_path), spring_sha256=hashlib.sha256(spring_path.read_bytes()).hexdigest(),
+                      speed_m_s=SPEED, vehicle=dataclasses.asdict(Vehicle()))
+    return Sweep(name, _road_case, cases, definition, _loaded, setups, arch, unit="s")
 
 
 def paper_table5():
@@ -250,10 +244,30 @@ def paper_table5():
                                                         float(r["E_dB_as_printed"])) for r in rows}
 
 
-def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None, fade=0.5, skip=None,
+def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, mesh, scaling, seed=1):
+    """The checks of a road sweep before anything starts: classes, fade / skip against the duration, the
+    scaling values and the size of the files and memory (budget.road_estimate). Returns the skip (s)."""
+    from .budget import road_estimate
+    from .spring import load_spring
+
+    for c in classes:
+        Road(c, SPEED, duration, seed)
+    skip_s = fade + 0.5 if skip is None else skip
+    if not (0 <= fade < duration and 0 <= skip_s <= duration - 1.0):
+        raise ValueError(f"fade={fade!r} s, skip={skip_s!r} s: need 0 <= fade < duration and skip <= duration - 1 s "
+                         f"(duration {duration} s)")
+    road_estimate(dict(spring=remesh(load_spring(spring_path), mesh), solver=road_solver(*scaling)), out, duration,
+                  cases, jobs, key="--duration")
+    return skip_s
+
+
+def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=None, fade=0.5, skip=None,
           frictions=FRICTIONS, classes=CLASSES, mass_scaling_dt=None, fibre_scaling_dt="auto", progress=True,
-          seeds=1):
-    """The paper's Table 5: every friction x road class at 20 m/s, one worker process per friction.
+          seeds=1, scheduler=None, resume=False, on_result=None):
+    """The paper's Table 5: every friction x road class at 20 m/s, as a sweep (taichi_leaf.sweep: a LocalCluster
+    of ``jobs`` processes, default one per core, or the Dask cluster at ``scheduler``; ``resume`` runs only the
+    cases the out folder has no result of). Each friction's preload and static load are done once (a setup
+    task its roads start from).
 
     Every friction runs on the same ``seeds`` road realisations, seeds seed .. seed + seeds - 1 (common random
     numbers): Table 5 gives the mean and 95 % interval over them, paired.csv the paired friction differences.
@@ -262,88 +276,38 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=2, arch="cpu", mesh=None
     None = unscaled), or conventional mass scaling with ``mass_scaling_dt`` instead.
 
     Writes out/cases/<friction>_<class>/ (with several seeds <friction>_<class>_s<seed>/; signals.csv,
-    energy.csv, report.json), out/table5.csv and out/table5.md (ours beside the paper's, with differences),
-    out/paired.csv and out/paired.md (taichi_leaf.study_stats), out/fatigue_table.csv / .md (each case's worst
-    hot spot, taichi_leaf.fatigue), out/study.json and the figures (taichi_leaf.viz.study).
-    Returns the list of result rows.
+    energy.csv, report.json), out/results/, sweep.json, sweep.csv (taichi_leaf.sweep), out/table5.csv and
+    out/table5.md (ours beside the paper's, with differences), out/paired.csv and out/paired.md
+    (taichi_leaf.study_stats), out/fatigue_table.csv / .md (each case's worst hot spot, taichi_leaf.fatigue),
+    out/study.json and the figures (taichi_leaf.viz.study). Returns the list of result rows.
     """
-    import multiprocessing as mp
+    from . import sweep
+    from .contact import friction_preset
 
-    from tqdm import tqdm
-
-    if not (duration > 0 and jobs >= 1):
-        raise ValueError(f"duration={duration!r} s and jobs={jobs!r} must be > 0 and >= 1")
+    if not duration > 0:
+        raise ValueError(f"duration={duration!r} s: must be > 0")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds={seeds!r}: the number of road seeds must be an integer >= 1")
     road_seeds = tuple(range(seed, seed + seeds))
-    from .contact import friction_preset
-    for f in frictions:
-        friction_preset(f)                       # unknown names fail here, before any process starts
-    for c in classes:
-        Road(c, SPEED, duration, seed)
-    skip_s = fade + 0.5 if skip is None else skip
-    if not (0 <= fade < duration and 0 <= skip_s <= duration - 1.0):
-        raise ValueError(f"fade={fade!r} s, skip={skip_s!r} s: need 0 <= fade < duration and skip <= duration - 1 s "
-                         f"(duration {duration} s)")
+    presets = {f: friction_preset(f) for f in frictions}      # unknown names fail here, before anything starts
     mesh = ROAD_MESH if mesh is None else mesh
     scaling = (mass_scaling_dt, None if mass_scaling_dt else fibre_scaling_dt)
-    from .budget import road_estimate
-    from .spring import load_spring
-    # the size check, before any process starts (a bad scaling value fails here too)
-    road_estimate(dict(spring=remesh(load_spring(spring_path), mesh), solver=road_solver(*scaling)), out, duration,
-                  len(frictions) * len(classes) * seeds, min(jobs, len(frictions)), key="--duration")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    ctx = mp.get_context("spawn")     # Taichi's runtime does not survive fork
-    t0 = time.perf_counter()
-    rows, stop = [], None
-    with ctx.Manager() as manager:
-        queue = manager.Queue()
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(arch, queue)) as pool:
-            futures = [pool.submit(_friction_cases, str(spring_path), mesh, f, tuple(classes), duration, road_seeds,
-                                   str(out), fade, skip, scaling, queue) for f in frictions]
-            total_ms = round(1000 * len(frictions) * len(classes) * seeds * duration)
-            pids = []
-
-            def messages():
-                while not queue.empty():
-                    kind, *msg = queue.get()
-                    if kind == "pid":
-                        pids.append(msg[0])
-                        if stop is not None:
-                            os.kill(msg[0], signal.SIGTERM)
-                    else:
-                        bar.update(round(1000 * msg[1]))
-                        bar.set_postfix_str(msg[0])
-
-            with tqdm(total=total_ms, unit="ms", desc="study (simulated road time)", disable=not progress,
-                      dynamic_ncols=True, mininterval=1.0) as bar:
-                pending = set(futures)
-                while pending:
-                    try:
-                        messages()
-                        done = {f for f in pending if f.done()}
-                        for f in done:
-                            rows += [] if f.cancelled() else f.result()     # re-raises a worker's error here
-                        pending -= done
-                        time.sleep(0.2)
-                    except KeyboardInterrupt as e:   # SIGINT / SIGTERM: the workers end their runs cleanly
-                        if stop is not None:
-                            raise
-                        stop = e
-                        pool.shutdown(wait=False, cancel_futures=True)
-                        messages()
-                        for pid in pids:
-                            os.kill(pid, signal.SIGTERM)
-    rows.sort(key=lambda r: (FRICTIONS.index(r["surface_condition"]) if r["surface_condition"] in FRICTIONS else 9,
-                             r["road_class"], r.get("seed", 0)))
+    n = len(frictions) * len(classes) * seeds
+    skip_s = check_roads(spring_path, out, duration, fade, skip, classes, n,
+                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed)
+    sw = road_sweep("study", spring_path, presets, classes, road_seeds, duration, mesh, fade, skip_s, scaling, arch)
     summary = dict(spring=str(spring_path), mesh=mesh, duration_s=duration, mass_scaling_dt=scaling[0],
-                   fibre_scaling_dt=scaling[1], seed=seed, seeds=list(road_seeds), speed_m_s=SPEED, jobs=jobs)
-    if stop is not None:
-        write_json(out / "study.json", dict(summary, status="interrupted", signal=interrupt.signal_number(stop).name,
-                                            wall_s=time.perf_counter() - t0, rows=rows))
-        raise stop
+                   fibre_scaling_dt=scaling[1], seed=seed, seeds=list(road_seeds), speed_m_s=SPEED, jobs=jobs,
+                   scheduler=scheduler)
+    out = Path(out)
+    t0 = time.perf_counter()
+    try:
+        rows = sweep.run(sw, out, scheduler, jobs, resume, progress, on_result)
+    except KeyboardInterrupt as e:
+        done = sorted(p.stem for p in (out / sweep.RESULTS).glob("*.json"))
+        write_json(out / "study.json", dict(summary, status="interrupted", signal=interrupt.signal_number(e).name,
+                                            wall_s=time.perf_counter() - t0, cases_done=done))
+        raise
     write_tables(rows, out)
     from .fatigue import study_fatigue
     study_fatigue(out)                           # fatigue_table.csv / .md beside Table 5
@@ -358,12 +322,3 @@ def write_tables(rows, out):
 
     return write(rows, Path(out), paper_table5())[0]
 
-
-def _write_rows_csv(path, names, rows):
-    import csv
-
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, names)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
