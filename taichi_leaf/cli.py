@@ -122,6 +122,30 @@ def cmd_study(args):
     return 0
 
 
+def cmd_uncertainty(args):
+    """Friction uncertainty to comfort: Table 2's scatter of mu_s, mu_k through the FE model to A(8) and T bands."""
+    from .uncertainty import uncertainty
+
+    duration = args.duration if args.duration is not None else 2.5 if args.quick else 20.0
+    surfaces, classes = args.frictions.split(","), args.classes.split(",")
+    _sweep_out(args, [args.spring])
+    print(f"uncertainty: {args.spring}, {len(surfaces)} surface(s) x {args.samples} Sobol points x {len(classes)} "
+          f"class(es), {duration} s of road seed {args.seed} each, order-{args.order} chaos, on {_where(args)}; "
+          f"files in {args.out}", flush=True)
+    uncertainty(args.spring, args.out, args.samples, args.order, surfaces, classes, args.seed, duration,
+                fade=args.fade, skip=args.skip, mass_scaling_dt=args.mass_scaling_dt,
+                fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto", arch=args.arch,
+                jobs=args.jobs, scheduler=args.scheduler, resume=args.resume)
+    print(Path(args.out, "uncertainty.md").read_text())
+    try:
+        from .viz.uncertainty import uncertainty_figure
+    except ImportError as e:
+        print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
+        return 0
+    print(f"figure: {uncertainty_figure(args.out)}")
+    return 0
+
+
 def _run_out(args, path, inputs):
     """The out folder of `run`: with --resume the folder as it is (its checkpoint is checked later), else
     an empty one (``out_dir``)."""
@@ -422,6 +446,26 @@ def build_parser():
         p.add_argument("--overwrite", action="store_true", help="clear a non-empty --out folder first "
                        "(without it a non-empty folder is refused: old files would mix with the new)")
 
+    def road_options(p, name):
+        """Options of the commands that sweep road runs of a spring (study, uncertainty)."""
+        p.add_argument("--spring", default=str(MESHES / "default_7leaf.toml"),
+                       help="spring file (schema: meshes/default_7leaf.toml)")
+        p.add_argument("--out", default=f"runs/{name}", help="output folder")
+        overwrite(p)
+        p.add_argument("--quick", action="store_true", help="short road sections (2.5 s) for a first look")
+        p.add_argument("--duration", type=_number(), default=None, help="s of road per case (default 20, --quick 2.5)")
+        sweep_options(p)
+        p.add_argument("--fade", type=_number(positive=False), default=0.5, help="s, road fade-in")
+        p.add_argument("--skip", type=_number(positive=False), default=None,
+                       help="s left out of the metrics (default fade + 0.5)")
+        p.add_argument("--classes", default="A,B,C", help="ISO 8608 road classes A..H, comma-separated")
+        p.add_argument("--fibre-scaling-dt", type=_number(), default=None,
+                       help="s: fibre mass scaling of the leaves to this time step (no mass added; in-plane modes "
+                            "below 200 Hz within 1 %%); default 5e-6 s or what the spring allows")
+        p.add_argument("--unscaled", action="store_true", help="no mass scaling (the unscaled step, ~2.8x slower)")
+        p.add_argument("--mass-scaling-dt", type=_number(), default=None,
+                       help="s: conventional mass scaling up to this time step instead (added mass reported)")
+
     p = command("demo", cmd_demo.__doc__)
     p.add_argument("--out", default="runs/demo", help="output folder")
     overwrite(p)
@@ -441,30 +485,28 @@ def build_parser():
     p.set_defaults(func=cmd_run)
 
     p = command("study", cmd_study.__doc__)
-    p.add_argument("--spring", default=str(MESHES / "default_7leaf.toml"),
-                   help="spring file (schema: meshes/default_7leaf.toml)")
-    p.add_argument("--out", default="runs/study", help="output folder")
-    overwrite(p)
-    p.add_argument("--quick", action="store_true", help="short road sections (2.5 s) for a first look")
-    p.add_argument("--duration", type=_number(), default=None, help="s of road per case (default 20, --quick 2.5)")
+    road_options(p, "study")
     p.add_argument("--seed0", "--seed", dest="seed", type=_number(int, positive=False), default=1,
                    help="first road seed (the roads are seeds seed0 .. seed0 + N - 1)")
     p.add_argument("--seeds", type=_number(int), default=1,
                    help="N road realisations, the same for every friction (common random numbers): Table 5 "
                         "with mean and 95 %% interval per cell, paired.csv / .md: paired friction differences")
-    sweep_options(p)
-    p.add_argument("--fade", type=_number(positive=False), default=0.5, help="s, road fade-in")
-    p.add_argument("--skip", type=_number(positive=False), default=None,
-                   help="s left out of the metrics (default fade + 0.5)")
     p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease", help="Table 2 presets, comma-separated")
-    p.add_argument("--classes", default="A,B,C", help="ISO 8608 road classes A..H, comma-separated")
-    p.add_argument("--fibre-scaling-dt", type=_number(), default=None,
-                   help="s: fibre mass scaling of the leaves to this time step (no mass added; in-plane modes "
-                        "below 200 Hz within 1 %%); default 5e-6 s or what the spring allows")
-    p.add_argument("--unscaled", action="store_true", help="no mass scaling (the unscaled step, ~2.8x slower)")
-    p.add_argument("--mass-scaling-dt", type=_number(), default=None,
-                   help="s: conventional mass scaling up to this time step instead (added mass reported)")
     p.set_defaults(func=cmd_study)
+
+    p = command("uncertainty", cmd_uncertainty.__doc__, cmd_uncertainty.__doc__ + " Per surface N Sobol points of "
+                "independent normal mu_s, mu_k (Table 2 means and sigmas), each a friction with its own preload, "
+                "static load and roads (one road seed for all); an order-P polynomial chaos fitted to them gives "
+                "mean, std and the 95 %% band (taichi_leaf/uncertainty.py). Writes uncertainty.csv / .md, "
+                "overlaps.csv, sweep.csv (the sampled mu), fig_uncertainty.png.")
+    road_options(p, "uncertainty")
+    p.add_argument("--samples", type=_number(int), default=6,
+                   help="design points per surface (at least the expansion's terms: 3 for order 1, 6 for order 2)")
+    p.add_argument("--order", type=_number(int), default=1, help="total order of the polynomial chaos in (mu_s, mu_k)")
+    p.add_argument("--seed", type=_number(int, positive=False), default=1, help="the road seed of every point")
+    p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease",
+                   help="Table 2 presets (with their sigmas), comma-separated")
+    p.set_defaults(func=cmd_uncertainty)
 
     p = command("bench", "element-cycles/s of the kernels against the numpy baseline; or --contact, --stand, --road")
     p.add_argument("--sizes", type=_number(int), nargs="+", default=[1000, 10000, 100000],

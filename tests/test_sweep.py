@@ -1,14 +1,10 @@
 """The sweep engine (taichi_leaf.sweep, Dask distributed; issue 12 item 5): a LocalCluster sweep against the
-serial run of the same cases, an interrupted sweep resumed, the definition check and bad scheduler addresses;
-one small real-spring study against its serial run.
+serial run of the same cases, an interrupted sweep resumed, the definition check and bad scheduler addresses.
+The real-spring case against its serial run: tests/test_uncertainty.py (one sweep serves both).
 
-Bit-for-bit comparisons are sound here because each case is deterministic: the toy cases are serial Python
-loops, and a road case runs on one Taichi CPU thread in every process (the engine initialises each worker
-with threads=1; the serial reference process does the same) with the serial fused loop of a small mesh."""
+Bit-for-bit comparisons are sound here because each case is deterministic: serial Python loops."""
 
-import json
 import math
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -22,14 +18,10 @@ MESHES = Path(__file__).resolve().parents[1] / "meshes"
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the workers cannot import this test module
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """One LocalCluster (2 processes, 1 thread each) for the module's sweeps: its client and address."""
-    from dask.distributed import Client, LocalCluster
-
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as c, \
-            Client(c) as client:
-        yield client
+@pytest.fixture
+def cluster(dask_client):
+    """The session's LocalCluster (2 processes, 1 thread each; conftest)."""
+    return dask_client
 
 
 def toy_setup(p):
@@ -130,45 +122,3 @@ def test_bad_scheduler_addresses(monkeypatch, tmp_path):
     assert not (tmp_path / "a" / "results").exists() or not any((tmp_path / "a" / "results").iterdir())
     assert main(args + ["--out", str(tmp_path / "b"), "--resume"]) == 2          # no sweep.json there
     assert main(args + ["--out", str(tmp_path / "c"), "--resume", "--overwrite"]) == 2
-
-
-SERIAL = """
-import json, sys
-from pathlib import Path
-import taichi_leaf
-taichi_leaf.init(arch="cpu", threads=1)
-from taichi_leaf import study, sweep
-from taichi_leaf.contact import friction_preset
-spring, out = sys.argv[1:]
-sw = study.road_sweep("study", spring, {"graphite_grease": friction_preset("graphite_grease")}, ("A",), (1,), 1.0,
-                      study.ROAD_MESH, 0.05, 0.0, (None, 3e-6), "cpu")
-rows = [sw.case_fn(c.params, sw.setup_fn(sw.setups[c.setup]), lambda a: None, str(Path(out) / c.key))
-        for c in sw.cases]
-print(json.dumps(dict(hash=sweep.digest(sw.content()), rows=rows)))
-"""
-TIMINGS = ("wall_s", "real_time_factor", "preload_wall_s", "static_wall_s")
-
-
-def test_study_on_a_local_cluster_equals_its_serial_run(tmp_path):
-    """`study` on the small spring, one case, on its own LocalCluster of one worker (a second worker would
-    compile the kernels again for nothing), and the same sweep (the same definition hash) run serially in a
-    fresh process at the same time: every row value but the wall times, and signals.csv, equal bit for bit.
-    A resume with another duration is refused before anything runs."""
-    from taichi_leaf.study import study
-
-    out, spring = tmp_path / "study", str(MESHES / "stand_small.toml")
-    ref = subprocess.Popen([sys.executable, "-c", SERIAL, spring, str(tmp_path / "serial")], stdout=subprocess.PIPE,
-                           text=True)
-    kw = dict(frictions=("graphite_grease",), classes=("A",), fade=0.05, skip=0.0, fibre_scaling_dt=3e-6,
-              progress=False)
-    rows = study(spring, out, duration=1.0, jobs=1, **kw)
-    serial_run = json.loads(ref.communicate(timeout=600)[0].splitlines()[-1])
-    assert ref.returncode == 0
-    assert serial_run["hash"] == json.loads((out / "sweep.json").read_text())["hash"]
-    assert len(rows) == len(serial_run["rows"]) == 1
-    assert {k: v for k, v in rows[0].items() if k not in TIMINGS} == {k: v for k, v in serial_run["rows"][0].items()
-                                                                      if k not in TIMINGS}
-    assert (out / "cases" / "graphite_grease_A" / "signals.csv").read_text() == \
-        (tmp_path / "serial" / "graphite_grease_A" / "signals.csv").read_text()
-    with pytest.raises(ValueError, match=r"--resume refused.*cases changed: graphite_grease_A"):
-        study(spring, out, duration=1.2, resume=True, **kw)
