@@ -163,6 +163,49 @@ def _stopped(report, out, simulated_s):
     return 128 + interrupt.requested
 
 
+def cmd_stand_sweep(args):
+    """Amplitude sweep on the stand: dynamic stiffness, loss factor, loop area vs amplitude per friction."""
+    from .experiment import step_estimate
+    from .spring import load_spring
+    from .stand_sweep import friction_of, run_sweep
+    from .study import ROAD_MESH, remesh
+
+    frictions = args.frictions.split(",")
+    for name in frictions:
+        try:
+            friction_of(name)
+        except ValueError as e:
+            raise ValueError(f"--frictions: {e}") from None
+    spring = load_spring(args.spring)
+    dt = step_estimate(spring if args.mesh == "file" else remesh(spring, ROAD_MESH))
+    if args.frequency * 200 * dt > 1:
+        raise ValueError(f"--frequency {args.frequency:g}: a cycle must span 200 time steps of about {dt:.2g} s")
+    out = out_dir(args.out, args.overwrite, inputs=[args.spring])
+    _init(args)
+    print(f"stand-sweep: {spring.name} ({args.mesh} mesh, scaling {args.scaling}), {len(frictions)} frictions x "
+          f"{len(args.amplitudes)} amplitudes at {args.frequency:g} Hz about {args.offset:g} m, {args.cycles} cycles"
+          + (f", class {args.road_class} road deflection {args.random_s:g} s" if args.random_s else "")
+          + f"; files in {out}", flush=True)
+    r = run_sweep(spring, out, mesh=ROAD_MESH if args.mesh == "study" else None, scaling=args.scaling,
+                  amplitudes=tuple(args.amplitudes), frictions=tuple(frictions), frequency=args.frequency,
+                  cycles=args.cycles, offset=args.offset, random_s=args.random_s, road_class=args.road_class,
+                  seed=args.seed)
+    for x in r["rows"]:
+        print(f"  {x['friction']:>16} +-{1e3 * x['amplitude_m']:<6g} mm: dynamic {x['dynamic_stiffness_N_m'] / 1e3:8.1f} kN/m, "
+              f"loss factor {x['loss_factor']:.3f}, loop {x['loop_area_J']:.4g} J")
+    for name, b in r["breakaway"].items():
+        a = b["amplitude_m"]
+        print(f"  {name}: breaks loose at {'> range' if a is None else f'{1e3 * a:.3g} mm'}; smallest amplitude "
+              f"{b['small_over_free']:.2f} x frictionless, {b['small_over_bonded']:.2f} x bonded")
+    try:
+        from .viz.stand_sweep import figure
+    except ImportError as e:
+        print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
+        return 0
+    print(f"figure: {figure(out)}")
+    return 0
+
+
 def cmd_run(args):
     """Run a simulation described by a run file (stand test, or road run: preload, static load, road)."""
     from . import budget
@@ -483,6 +526,28 @@ def build_parser():
     p.add_argument("--checkpoint-every", type=_number(), default=EVERY_S,
                    help="s of wall time between checkpoints (a kill loses at most this much work)")
     p.set_defaults(func=cmd_run)
+
+    p = command("stand-sweep", cmd_stand_sweep.__doc__, cmd_stand_sweep.__doc__ + " From one frictionless preload; "
+                "the stack's lock-up at small amplitudes against the frictionless rate and the bonded bound, and a "
+                "random-input run driven by the vehicle's spring deflection on a road. Writes sweep.csv, random.csv, "
+                "sweep.json, fig_stand_sweep.png.")
+    p.add_argument("--spring", default=str(MESHES / "default_7leaf.toml"), help="spring file")
+    p.add_argument("--mesh", choices=("study", "file"), default="study",
+                   help="the road runs' study mesh (study.ROAD_MESH) or the spring file's own")
+    p.add_argument("--scaling", default="auto", choices=("auto", "none"), help="fibre mass scaling of the stages")
+    p.add_argument("--amplitudes", type=_number(), nargs="+", default=[1e-4, 3e-4, 1e-3, 3e-3, 1e-2], help="m")
+    p.add_argument("--frictions", default="none,graphite_grease,dry_clean,rusty_dry",
+                   help="Table 2 presets or none (mu = 0), comma-separated")
+    p.add_argument("--frequency", type=_number(), default=2.0, help="Hz")
+    p.add_argument("--cycles", type=_number(int), default=2, help="cycles per run, the last measured")
+    p.add_argument("--offset", type=_number(positive=False), default=0.01, help="m, mean clamp displacement")
+    p.add_argument("--random-s", type=_number(positive=False), default=2.0,
+                   help="s of road-deflection input per friction (0: none)")
+    p.add_argument("--road-class", default="A", choices=tuple("ABCDEFGH"), help="ISO 8608 class of that road")
+    p.add_argument("--seed", type=_number(int, positive=False), default=1, help="road seed")
+    p.add_argument("--out", default="runs/stand_sweep", help="output folder")
+    overwrite(p)
+    p.set_defaults(func=cmd_stand_sweep)
 
     p = command("study", cmd_study.__doc__)
     road_options(p, "study")

@@ -516,6 +516,32 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
     return st, duration, t_ramp, every, record.history, record
 
 
+def reversal_stiffness(d, f, share=0.05, cutoff=20.0):
+    """Slope (N/m) of the loop right after its reversals, from one closed cycle sampled uniformly (d, f).
+    The force is first low-passed at ``cutoff`` times the cycle frequency (4th-order Butterworth, zero
+    phase, the cycle repeated periodically around itself): the sampled clamp force carries aliased
+    kHz chatter of a few % of its amplitude, which a local slope over a few samples would follow. Then a
+    least-squares line through each branch's samples within ``share`` of the stroke from its turning
+    point (the top reversal's descending branch, the bottom one's ascending); the mean of the two. With
+    friction it is the stuck stack's tangent before the leaves slip again; without, the rate itself."""
+    from scipy.signal import butter, sosfiltfilt
+
+    d, f = np.asarray(d, float)[:-1], np.asarray(f, float)[:-1]    # the last row repeats the first phase
+    n = len(d)
+    if 2 * cutoff < n:        # (a record too coarse to low-pass is taken as it is)
+        f = sosfiltfilt(butter(4, 2 * cutoff / n, output="sos"), np.tile(f, 3))[n:2 * n]
+    stroke = np.ptp(d)
+    slopes = []
+    for turn, sign in ((int(np.argmax(d)), 1.0), (int(np.argmin(d)), -1.0)):
+        idx = (turn + np.arange(n)) % n
+        k = 0
+        while k + 1 < n and sign * (d[turn] - d[idx[k + 1]]) <= share * stroke:
+            k += 1
+        if k >= 3:            # 200 samples per cycle give ~14 within 5 %
+            slopes.append(np.polyfit(d[idx[:k + 1]], f[idx[:k + 1]], 1)[0])
+    return float(np.mean(slopes)) if slopes else None
+
+
 def _last_cycle(rows, amplitude, frequency, t_ramp):
     """Loop area, energies and stiffness of the last cycle's record rows (StandRecord.ROW, array)."""
     t, d, f = rows[:, 0], rows[:, 1], rows[:, 2]
@@ -529,7 +555,8 @@ def _last_cycle(rows, amplitude, frequency, t_ramp):
                 friction_J_cycle=float(rows[-1, 3] - rows[0, 3]), damping_J_cycle=float(rows[-1, 4] - rows[0, 4]),
                 secant_stiffness_N_m=float(np.ptp(f) / np.ptp(d)),
                 dynamic_stiffness_N_m=float(math.hypot(c[1], c[2]) / amplitude),
-                loss_angle_deg=float(math.degrees(math.atan2(c[2], c[1]))), kinetic_max_last_J=float(rows[:, 6].max()),
+                loss_angle_deg=float(math.degrees(math.atan2(c[2], c[1]))), loss_factor=float(c[2] / c[1]),
+                reversal_stiffness_N_m=reversal_stiffness(d, f), kinetic_max_last_J=float(rows[:, 6].max()),
                 force_amplitude_N=float(force_amplitude), force_peak_N=float(np.abs(f).max()),
                 inertial_amplitude_N=float(inertial), inertial_ratio=float(inertial / force_amplitude))
 
@@ -554,7 +581,9 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
     its range, and the record aliases it: 200 to 1000 samples per cycle put it 1 to 10 % off),
     friction_J_cycle, damping_J_cycle (contact and mass damping), secant_stiffness_N_m (force range /
     deflection range of the record, last cycle: its peaks follow that chatter), dynamic_stiffness_N_m
-    (first harmonic of force / amplitude, a least-squares fit: robust), loss_angle_deg, wall_s,
+    (first harmonic of force / amplitude, a least-squares fit: robust), loss_angle_deg, loss_factor (its
+    tangent), reversal_stiffness_N_m (``reversal_stiffness``), force_amplitude_N, inertial_amplitude_N and
+    inertial_ratio (first harmonic of the momentum's rate, and over the force's), wall_s,
     simulated_s (reached), duration_s, steps, dt_s, history (arrays, or None).
     """
     _check_stand(amplitude, frequency, cycles)      # before a preload that may take minutes
@@ -581,8 +610,8 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
         if csv:
             csv.close()
     last = dict.fromkeys(("loop_area_J", "loop_area_sampled_J", "friction_J_cycle", "damping_J_cycle",
-                          "secant_stiffness_N_m", "dynamic_stiffness_N_m", "loss_angle_deg", "kinetic_max_last_J",
-                          "force_amplitude_N", "force_peak_N", "inertial_amplitude_N", "inertial_ratio"))
+                          "secant_stiffness_N_m", "dynamic_stiffness_N_m", "loss_angle_deg", "loss_factor",
+                          "reversal_stiffness_N_m", "kinetic_max_last_J", "force_amplitude_N", "force_peak_N", "inertial_amplitude_N", "inertial_ratio"))
     if status == "done":
         last = _last_cycle(np.array(record.last), amplitude, frequency, t_ramp)
     h = None if record.history is None else np.array(record.history)
@@ -590,3 +619,39 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
                 duration_s=duration, steps=st.step, dt_s=st.dt, sample_every=every,
                 history=None if h is None else dict(time_s=h[:, 0], deflection_m=h[:, 1], force_N=h[:, 2],
                                                     friction_J=h[:, 3]), state=st, preload=pre)
+
+
+def stand_random(pre, time_s, deflection_m, offset=0.0, friction=None, t_ramp=0.25, fade_s=0.25, sample_hz=1000.0,
+                 progress=False):
+    """The stand driven by a measured or simulated deflection history (e.g. a road run's spring deflection):
+    clamp motion = a smooth ramp to ``offset`` over t_ramp, then offset + the deflection about its mean,
+    faded in over ``fade_s`` (raised cosine: no jump in position or velocity). Measured after the fade-in:
+    equivalent stiffness k_eq = cov(F, d) / var(d) (the least-squares line through the force-deflection
+    cloud), the RMS and peak deflection about the mean, the friction power (J/s) and the clamp's work rate.
+    Returns dict with those, samples, simulated_s, wall_s, dt_s."""
+    t, d = np.asarray(time_s, float), np.asarray(deflection_m, float)
+    if t.ndim != 1 or t.shape != d.shape or len(t) < 3 or not np.all(np.diff(t) > 0):
+        raise ValueError("time_s / deflection_m: two 1-D arrays of one length (>= 3), times increasing")
+    t = t - t[0]
+    if not 0 <= fade_s < t[-1]:
+        raise ValueError(f"fade_s={fade_s!r}: must lie in [0, {t[-1]:.4g}) s (the deflection history's length)")
+    fade = np.where(t < fade_s, 0.5 * (1 - np.cos(np.pi * t / max(fade_s, 1e-300))), 1.0)
+    tr = np.linspace(0.0, t_ramp, max(16, int(t_ramp * sample_hz)) + 1)
+    motion = L.Curve(tuple(np.concatenate([tr, t_ramp + t[1:]])),
+                     tuple(np.concatenate([offset * 0.5 * (1 - np.cos(np.pi * tr / t_ramp)),
+                                           offset + (fade * (d - d.mean()))[1:]])))
+    dt = pre.state.dt
+    every = max(1, int(round(1.0 / (sample_hz * dt))))
+    st = _continue(pre, motion, friction, replace(pre.solver, damping_alpha=0.0, energy_every=every))
+    clamp = np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
+    record = StandRecord(clamp, st.displacements()[clamp, 2].mean(), t_ramp + fade_s)
+    record(st, st.energies())
+    t0 = time.perf_counter()
+    run(st, t_ramp + t[-1], progress=progress, on_sample=record, label="stand random")
+    rows = np.array(record.last)
+    span = rows[-1, 0] - rows[0, 0]
+    dd, ff = rows[:, 1] - rows[:, 1].mean(), rows[:, 2] - rows[:, 2].mean()
+    return dict(equivalent_stiffness_N_m=float(dd @ ff / (dd @ dd)), deflection_rms_m=float(np.sqrt(np.mean(dd ** 2))),
+                deflection_peak_m=float(np.abs(dd).max()), friction_power_W=float((rows[-1, 3] - rows[0, 3]) / span),
+                clamp_power_W=float((rows[-1, 7] - rows[0, 7]) / span), samples=len(rows), measured_s=float(span),
+                simulated_s=st.time, wall_s=time.perf_counter() - t0, dt_s=st.dt)
