@@ -87,21 +87,26 @@ def _where(args):
         f"{args.jobs or os.cpu_count()} local worker processes"
 
 
+def _road_sweep(args):
+    """The out folder made (``_sweep_out``); (frictions, classes, keyword arguments) of the road options that
+    study and uncertainty share."""
+    _sweep_out(args, [args.spring])
+    return args.frictions.split(","), args.classes.split(","), dict(
+        duration=args.duration if args.duration is not None else 2.5 if args.quick else 20.0, fade=args.fade,
+        skip=args.skip, mass_scaling_dt=args.mass_scaling_dt,
+        fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto", arch=args.arch, jobs=args.jobs,
+        scheduler=args.scheduler, resume=args.resume)
+
+
 def cmd_study(args):
     """The paper's Table 5: 3 surface conditions x 3 road classes at 20 m/s, a sweep on a Dask cluster."""
     from .study import study
 
-    duration = args.duration if args.duration is not None else 2.5 if args.quick else 20.0
-    frictions, classes = args.frictions.split(","), args.classes.split(",")
-    _sweep_out(args, [args.spring])
-    print(f"study: {args.spring}, {len(frictions)} x {len(classes)} x {args.seeds} seed(s) cases, {duration} s of "
-          f"road each at 20 m/s, seeds {args.seed}..{args.seed + args.seeds - 1}, on {_where(args)}; files in "
+    frictions, classes, kw = _road_sweep(args)
+    print(f"study: {args.spring}, {len(frictions)} x {len(classes)} x {args.seeds} seed(s) cases, {kw['duration']} s "
+          f"of road each at 20 m/s, seeds {args.seed}..{args.seed + args.seeds - 1}, on {_where(args)}; files in "
           f"{args.out}", flush=True)
-    rows = study(args.spring, args.out, duration=duration, seed=args.seed, seeds=args.seeds, jobs=args.jobs,
-                 arch=args.arch, fade=args.fade, skip=args.skip, frictions=frictions, classes=classes,
-                 mass_scaling_dt=args.mass_scaling_dt,
-                 fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto",
-                 scheduler=args.scheduler, resume=args.resume)
+    rows = study(args.spring, args.out, seed=args.seed, seeds=args.seeds, frictions=frictions, classes=classes, **kw)
     print(Path(args.out, "table5.md").read_text())
     print(Path(args.out, "paired.md").read_text())
     rtf = sorted(r["real_time_factor"] for r in rows)
@@ -126,16 +131,11 @@ def cmd_uncertainty(args):
     """Friction uncertainty to comfort: Table 2's scatter of mu_s, mu_k through the FE model to A(8) and T bands."""
     from .uncertainty import uncertainty
 
-    duration = args.duration if args.duration is not None else 2.5 if args.quick else 20.0
-    surfaces, classes = args.frictions.split(","), args.classes.split(",")
-    _sweep_out(args, [args.spring])
+    surfaces, classes, kw = _road_sweep(args)
     print(f"uncertainty: {args.spring}, {len(surfaces)} surface(s) x {args.samples} Sobol points x {len(classes)} "
-          f"class(es), {duration} s of road seed {args.seed} each, order-{args.order} chaos, on {_where(args)}; "
+          f"class(es), {kw['duration']} s of road seed {args.seed} each, order-{args.order} chaos, on {_where(args)}; "
           f"files in {args.out}", flush=True)
-    uncertainty(args.spring, args.out, args.samples, args.order, surfaces, classes, args.seed, duration,
-                fade=args.fade, skip=args.skip, mass_scaling_dt=args.mass_scaling_dt,
-                fibre_scaling_dt=None if args.unscaled else args.fibre_scaling_dt or "auto", arch=args.arch,
-                jobs=args.jobs, scheduler=args.scheduler, resume=args.resume)
+    uncertainty(args.spring, args.out, args.samples, args.order, surfaces, classes, args.seed, **kw)
     print(Path(args.out, "uncertainty.md").read_text())
     try:
         from .viz.uncertainty import uncertainty_figure
