@@ -209,7 +209,8 @@ def _submit(sweep, todo, out, c, progress, on_result):
                for case in todo}
     reported, lock = {case.key: 0.0 for case in todo}, threading.Lock()
     with tqdm(total=sum(case.cost for case in todo), unit=sweep.unit, desc=f"{sweep.name} ({len(todo)} cases)",
-              disable=not progress, dynamic_ncols=True, mininterval=1.0) as bar:
+              disable=not progress, dynamic_ncols=True, mininterval=1.0,
+              bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} [{elapsed}<{remaining}{postfix}]") as bar:
         cases = {case.key: case for case in todo}
 
         def advance(key, amount):

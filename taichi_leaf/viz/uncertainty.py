@@ -48,6 +48,8 @@ def uncertainty_figure(folder, out=None):
                 ax.plot(np.full(len(y), k + 0.3), y, ".", color="k", ms=4, label="FE runs" if k == 0 else None)
                 ax.plot(k, _float(b["paper"]), "D", mfc="none", color="k", label="paper" if k == 0 else None)
             ax.set_xticks(range(len(surfaces)), [s.replace("_", "\n") for s in surfaces], fontsize="small")
+            ax.use_sticky_edges = False          # the bands' bottoms would clip the axis there
+            ax.margins(y=0.08)
             ax.set_title(f"class {c}")
             ax.grid(axis="y", alpha=0.3)
         axes[i, 0].set_ylabel(LABELS.get(metric, metric))
