@@ -9,7 +9,8 @@ seed (the band is the friction's alone; the road's spread is the study's --seeds
 metric a polynomial chaos expansion of ``order`` in (mu_s, mu_k) is fitted to the N results by least squares
 (point collocation, chaospy.fit_regression); it needs at least as many points as terms (``minimum_samples``).
 From it: mean and standard deviation (chaospy.E, chaospy.Std of the expansion) and the 95 % band, the 2.5 and
-97.5 % quantiles of the expansion over BAND_POINTS Sobol points of the joint.
+97.5 % quantiles of the expansion over BAND_POINTS Sobol points of the joint; for pairs of surfaces the band of
+their difference on the same road (both expansions over the joint of the four coefficients).
 """
 
 import math
@@ -22,6 +23,8 @@ import numpy as np
 METRICS = {"A8_m_s2": "A(8) m/s²", "T_percent": "T %"}
 BAND = (2.5, 97.5)
 BAND_POINTS = 2 ** 14
+DIFFERENCE_COLUMNS = ("pair", "road_class", "metric", "relative_mean_percent", "relative_low_percent",
+                      "relative_high_percent", "difference_mean", "difference_low", "difference_high", "paper_percent")
 BAND_COLUMNS = ("surface_condition", "road_class", "metric", "samples", "order", "mean", "std", "band_low",
                 "band_high", "runs_min", "runs_max", "fit_rms_residual", "paper")
 
@@ -81,38 +84,83 @@ def sample_frictions(designs):
 
 
 def fit(d, values):
-    """Mean, standard deviation, 95 % band and the fit's RMS residual of one output at the design points."""
+    """The expansion of ``d``'s order fitted by least squares to ``values`` at the design points."""
     import chaospy
 
-    values = np.asarray(values, float)
-    expansion = chaospy.generate_expansion(d.order, d.joint)
-    model = chaospy.fit_regression(expansion, d.nodes, values)
-    residual = float(np.sqrt(np.mean((model(*d.nodes) - values) ** 2)))
-    y = model(*np.asarray(d.joint.sample(BAND_POINTS, rule="sobol"), float))
-    lo, hi = np.percentile(y, BAND)
-    return dict(mean=float(chaospy.E(model, d.joint)), std=float(chaospy.Std(model, d.joint)), band_low=float(lo),
-                band_high=float(hi), fit_rms_residual=residual)
+    return chaospy.fit_regression(chaospy.generate_expansion(d.order, d.joint), d.nodes, np.asarray(values, float))
 
 
-def bands(rows, designs, paper=None, metrics=METRICS):
-    """Rows of uncertainty.csv: per surface, class and metric the expansion's mean, std, 95 % band, the runs'
-    range and the paper's value (``paper``: study.paper_table5(); index 0 A(8), 1 T)."""
-    paper = paper or {}
-    out = []
-    classes = list(dict.fromkeys(r["road_class"] for r in rows))
+def expansions(rows, designs, metrics=METRICS):
+    """{(surface, class, metric): (fitted expansion, values at the design points)} of the result rows (a row
+    per design point and class, tagged surface_condition, sample, road_class). A point missing is an error."""
+    out = {}
     for name, d in designs.items():
-        for c in classes:
+        for c in dict.fromkeys(r["road_class"] for r in rows):
             runs = sorted((r for r in rows if r["surface_condition"] == name and r["road_class"] == c),
                           key=lambda r: r["sample"])
             if [r["sample"] for r in runs] != list(range(d.nodes.shape[1])):
                 raise ValueError(f"{name} class {c}: results of samples {[r['sample'] for r in runs]}, the design "
                                  f"has {d.nodes.shape[1]}")
-            for index, key in enumerate(metrics):
+            for key in metrics:
                 v = [r[key] for r in runs]
-                ref = paper.get((name, c))
-                out.append(dict(surface_condition=name, road_class=c, metric=key, samples=len(v), order=d.order,
-                                **fit(d, v), runs_min=min(v), runs_max=max(v),
-                                paper=ref[index] if ref else math.nan))
+                out[name, c, key] = fit(d, v), v
+    return out
+
+
+def bands(rows, designs, paper=None, metrics=METRICS):
+    """Rows of uncertainty.csv: per surface, class and metric the expansion's mean and std (chaospy.E, Std), its
+    95 % band (quantiles over BAND_POINTS Sobol points of the joint), the fit's RMS residual, the runs' range
+    and the paper's value (``paper``: study.paper_table5(); index 0 A(8), 1 T)."""
+    import chaospy
+
+    paper = paper or {}
+    out = []
+    for (name, c, key), (model, v) in expansions(rows, designs, metrics).items():
+        d = designs[name]
+        y = model(*np.asarray(d.joint.sample(BAND_POINTS, rule="sobol"), float))
+        lo, hi = np.percentile(y, BAND)
+        ref = paper.get((name, c))
+        out.append(dict(surface_condition=name, road_class=c, metric=key, samples=len(v), order=d.order,
+                        mean=float(chaospy.E(model, d.joint)), std=float(chaospy.Std(model, d.joint)),
+                        band_low=float(lo), band_high=float(hi),
+                        fit_rms_residual=float(np.sqrt(np.mean((model(*d.nodes) - np.asarray(v)) ** 2))),
+                        runs_min=min(v), runs_max=max(v), paper=ref[list(metrics).index(key)] if ref else math.nan))
+    return out
+
+
+def differences(rows, designs, paper=None, pairs=None, metrics=METRICS):
+    """Rows of differences.csv: for each pair (a, b) of surfaces (default study_stats.PAIRS, where both were
+    run), class and metric, the friction scatter's distribution of the difference on the same road: the two
+    expansions over BAND_POINTS Sobol points of the joint of both surfaces' four coefficients (independent),
+    the relative difference 100 (x_a / x_b - 1) % (mean, 95 % band) and x_a - x_b (mean, band), beside the
+    paper's relative difference."""
+    import chaospy
+
+    from .study_stats import PAIRS
+
+    paper = paper or {}
+    fits = expansions(rows, designs, metrics)
+    out = []
+    for a, b in pairs or PAIRS:
+        if a not in designs or b not in designs:
+            continue
+        fa, fb = designs[a].friction, designs[b].friction
+        both = chaospy.J(*(chaospy.Normal(m, s) for m, s in ((fa.mu_s, fa.sigma_mu_s), (fa.mu_k, fa.sigma_mu_k),
+                                                              (fb.mu_s, fb.sigma_mu_s), (fb.mu_k, fb.sigma_mu_k))))
+        x = np.asarray(both.sample(BAND_POINTS, rule="sobol"), float)
+        for (name, c, key), (model, _) in fits.items():
+            if name != a or (b, c, key) not in fits:
+                continue
+            ya, yb = model(x[0], x[1]), fits[b, c, key][0](x[2], x[3])
+            rel, diff = 100 * (ya / yb - 1), ya - yb
+            pa, pb = paper.get((a, c)), paper.get((b, c))
+            index = list(metrics).index(key)
+            out.append(dict(pair=f"{a} vs {b}", road_class=c, metric=key, relative_mean_percent=float(rel.mean()),
+                            relative_low_percent=float(np.percentile(rel, BAND[0])),
+                            relative_high_percent=float(np.percentile(rel, BAND[1])), difference_mean=float(diff.mean()),
+                            difference_low=float(np.percentile(diff, BAND[0])),
+                            difference_high=float(np.percentile(diff, BAND[1])),
+                            paper_percent=100 * (pa[index] / pb[index] - 1) if pa and pb else math.nan))
     return out
 
 
@@ -130,13 +178,14 @@ def overlaps(band_rows, metric="A8_m_s2"):
     return out
 
 
-def write(band_rows, overlap_rows, out, note):
-    """uncertainty.csv, overlaps.csv and uncertainty.md into ``out``."""
+def write(band_rows, overlap_rows, difference_rows, out, note):
+    """uncertainty.csv, overlaps.csv, differences.csv and uncertainty.md into ``out``."""
     from .study_stats import write_csv
 
     out = Path(out)
     write_csv(out / "uncertainty.csv", BAND_COLUMNS, band_rows)
     write_csv(out / "overlaps.csv", ("road_class", "metric", "surface_a", "surface_b", "overlap", "gap"), overlap_rows)
+    write_csv(out / "differences.csv", DIFFERENCE_COLUMNS, difference_rows)
     lines = [note, "", "| surface | class | metric | samples | mean | std | 95 % band | runs | paper |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in band_rows:
@@ -148,6 +197,13 @@ def write(band_rows, overlap_rows, out, note):
               "| class | surfaces | overlap | gap m/s² |", "|---|---|---|---|"]
     lines += [f"| {o['road_class']} | {o['surface_a']} / {o['surface_b']} | {'yes' if o['overlap'] else 'no'} | "
               f"{o['gap']:+.3g} |" for o in overlap_rows]
+    if difference_rows:
+        lines += ["", "Friction differences on the same road within Table 2's scatter: 100 (x_a / x_b - 1) %, mean and "
+                  "95 % band", "", "| pair | class | metric | mean % | 95 % band % | paper % |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['pair']} | {r['road_class']} | {METRICS.get(r['metric'], r['metric'])} | "
+                  f"{r['relative_mean_percent']:+.1f} | [{r['relative_low_percent']:+.1f}, {r['relative_high_percent']:+.1f}] | "
+                  f"{'' if not math.isfinite(r['paper_percent']) else format(r['paper_percent'], '+.1f')} |"
+                  for r in difference_rows]
     (out / "uncertainty.md").write_text("\n".join(lines) + "\n")
 
 
@@ -168,7 +224,8 @@ def uncertainty(spring_path, out, samples, order=1, surfaces=("dry_clean", "rust
                 fibre_scaling_dt="auto", arch="cpu", jobs=None, scheduler=None, resume=False, progress=True):
     """The propagation (module docstring) on the spring file: every design point of every surface x class on road
     ``seed`` as one sweep; writes the sweep's files (cases/<surface>_q<k>_<class>/, results/, sweep.csv with the
-    sampled mu), uncertainty.csv / .md, overlaps.csv, uncertainty.json. Returns (band rows, overlap rows)."""
+    sampled mu), uncertainty.csv / .md, overlaps.csv, differences.csv, uncertainty.json. Returns (band rows,
+    overlap rows, difference rows)."""
     import time
 
     from . import sweep
@@ -187,12 +244,13 @@ def uncertainty(spring_path, out, samples, order=1, surfaces=("dry_clean", "rust
     rows = sweep.run(sw, out, scheduler, jobs, resume, progress)
     band_rows = bands(rows, designs, paper_table5())
     overlap_rows = overlaps(band_rows)
-    write(band_rows, overlap_rows, out, f"Friction uncertainty (Table 2: independent normal mu_s, mu_k per surface) "
+    difference_rows = differences(rows, designs, paper_table5())
+    write(band_rows, overlap_rows, difference_rows, out, f"Friction uncertainty (Table 2: independent normal mu_s, mu_k per surface) "
           f"through the FE model: {samples} Sobol points per surface, order-{order} polynomial chaos fitted to them, "
           f"95 % band = 2.5..97.5 % quantiles of the expansion; road seed {seed}, {duration} s at 20 m/s, metrics "
           f"after {skip_s} s (the same road for every point).")
     write_json(Path(out) / "uncertainty.json", dict(spring=str(spring_path), samples=samples, order=order, seed=seed,
                                                     duration_s=duration, skip_s=skip_s, mesh=mesh,
                                                     wall_s=time.perf_counter() - t0, bands=band_rows,
-                                                    overlaps=overlap_rows))
-    return band_rows, overlap_rows
+                                                    overlaps=overlap_rows, differences=difference_rows))
+    return band_rows, overlap_rows, difference_rows

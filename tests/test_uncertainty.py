@@ -77,6 +77,21 @@ def test_linear_model_band_matches_the_analytic_band(dask_client, tmp_path):
             assert abs(r["band_low"] - (mean - z * std)) < 3 * quantile_se * std
             assert abs(r["band_high"] - (mean + z * std)) < 3 * quantile_se * std
             assert r["fit_rms_residual"] < 1e-12 * scale and r["samples"] == 5
+    # the difference rusty - graphite on the same road: x_a - x_b ~ N(mean_a - mean_b, hypot(std_a, std_b)), and
+    # R = 100 (x_a / x_b - 1) has P(R <= q) = Phi(((1 + q/100) mean_b - mean_a) / sqrt(std_a^2 + (1 + q/100)^2 std_b^2))
+    # (x_b > 0: 18 std from 0); each band end's probability level within 3 standard errors of a quantile's
+    (d,) = [r for r in uq.differences(rows, designs, metrics={"A8_m_s2": ""}) if r["road_class"] == "A"]
+    (ms_a, ss_a, mk_a, sk_a), (ms_b, ss_b, mk_b, sk_b) = TABLE2["rusty_dry"], TABLE2["graphite_grease"]
+    mean_a, mean_b = a + b * ms_a + c * mk_a, a + b * ms_b + c * mk_b
+    std_a, std_b = math.hypot(b * ss_a, c * sk_a), math.hypot(b * ss_b, c * sk_b)
+    assert d["pair"] == "rusty_dry vs graphite_grease" and \
+        abs(d["difference_mean"] - (mean_a - mean_b)) < 3 * math.hypot(std_a, std_b) / math.sqrt(uq.BAND_POINTS)
+    for end, level in (("low", p), ("high", 1 - p)):
+        assert abs(d[f"difference_{end}"] - (mean_a - mean_b + norm.ppf(level) * math.hypot(std_a, std_b))) < \
+            3 * quantile_se * math.hypot(std_a, std_b)
+        ratio = 1 + d[f"relative_{end}_percent"] / 100
+        cdf = norm.cdf((ratio * mean_b - mean_a) / math.hypot(std_a, ratio * std_b))
+        assert abs(cdf - level) < 3 * math.sqrt(p * (1 - p) / uq.BAND_POINTS), (end, cdf)
     o = uq.overlaps(list(got.values()))
     ra, ga = got["rusty_dry", "A8_m_s2"], got["graphite_grease", "A8_m_s2"]
     assert len(o) == 1 and o[0]["overlap"] == (ra["band_low"] <= ga["band_high"] and ga["band_low"] <= ra["band_high"])
@@ -142,6 +157,7 @@ def test_cli_uncertainty_on_the_small_spring(dask_client, tmp_path):
     assert float(b["paper"]) == pytest.approx(0.365)
     assert json.loads((out / "uncertainty.json").read_text())["samples"] == 3
     assert "Do the surfaces' A(8) bands overlap?" in (out / "uncertainty.md").read_text()
+    assert (out / "differences.csv").read_text().splitlines() == [",".join(uq.DIFFERENCE_COLUMNS)]   # one surface
     assert (out / "fig_uncertainty.png").stat().st_size > 10_000
     ref = json.loads(serial.communicate(timeout=600)[0].splitlines()[-1])
     assert serial.returncode == 0 and ref["key"] == "rusty_dry_q0_A"
