@@ -6,7 +6,7 @@ scaling (``bench.stand_benchmark``): wall times, steps, loop area and dynamic st
 run, inertial force against the clamp force. Prints one JSON document. A long run (the unscaled file-mesh
 cycle alone takes 10 to 20 min on the shared 2 cores).
 
-    PYTHONPATH=. python benchmarks/stand_scaling.py [--only study|file] > stand_scaling.json
+    PYTHONPATH=. python benchmarks/stand_scaling.py [--only study|file] [--scalings none auto] > stand_scaling.json
 """
 
 import argparse
@@ -25,13 +25,14 @@ SPRING = Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=("study", "file"), default=None)
+    ap.add_argument("--scalings", nargs="+", default=["none", "auto"], help="stages.quasi_static_solver's")
     args = ap.parse_args(argv)
     taichi_leaf.init(arch="cpu")
     out = {}
     for name, mesh in (("study", ROAD_MESH), ("file", None)):
         if args.only in (None, name):
-            out[name] = stand_benchmark(SPRING, mesh=mesh)
-            print(f"{name} mesh done", file=sys.stderr, flush=True)
+            out[name] = stand_benchmark(SPRING, mesh=mesh, scalings=tuple(args.scalings))
+            print(f"{name} mesh: {dumps_json(out[name])}", file=sys.stderr, flush=True)
     print(dumps_json(out))
 
 

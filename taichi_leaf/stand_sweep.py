@@ -65,21 +65,27 @@ def _interp_log(x, xs, ys):
 
 
 def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles=2, offset=0.01, random_s=2.0,
-          road_class="A", seed=1, progress=True):
+          road_class="A", seed=1, progress=True, cases=None, random_frictions=None, out=None):
     """Stand cycles of ``pre`` (a frictionless ``stages.Preloaded``) for every friction and amplitude, the
     last of ``cycles`` measured, and with ``random_s`` > 0 a random-input run per friction (``road_deflection``
     of that many seconds about the same offset, ramp and fade-in of half a cycle each). Returns dict(rows (COLUMNS), random (RANDOM_COLUMNS),
     references: rate_stepped_stack_N_m / rate_tip_contact_N_m (frictionless beam theory), rate_bonded_N_m,
     breakaway: friction -> dict(amplitude_m (``break_loose``), small_over_free: stiffness at the smallest
-    amplitude over the frictionless one, small_over_bonded)."""
+    amplitude over the frictionless one, small_over_bonded). cases: (friction, amplitude) pairs instead of
+    every friction at every amplitude; random_frictions: those of the random runs (default ``frictions``);
+    out: a folder that ``write`` refreshes after every run (an interrupted sweep keeps what it did)."""
     from tqdm import tqdm
 
-    from .stages import rate_tip_contact, stand_random, stand_test
+    from .stages import stand_random, stand_test
 
     spring = pre.spring
-    cases = [(f, a) for f in frictions for a in amplitudes]
-    rows = []
-    with tqdm(total=len(cases) + (len(frictions) if random_s else 0), desc="stand sweep", unit="run",
+    cases = list(cases or [(f, a) for f in frictions for a in amplitudes])
+    frictions = tuple(dict.fromkeys(f for f, _ in cases))
+    random_frictions = frictions if random_frictions is None else tuple(random_frictions)
+    rows, random_rows = [], []
+    settings = dict(spring=spring.name, elements=pre.state.n_elements, dt_s=pre.state.dt, frequency_hz=frequency,
+                    cycles=cycles, offset_m=offset, random_s=random_s, road_class=road_class, seed=seed)
+    with tqdm(total=len(cases) + (len(random_frictions) if random_s else 0), desc="stand sweep", unit="run",
               disable=not progress) as bar:
         for name, a in cases:
             r = stand_test(pre, a, frequency, cycles=cycles, offset=offset, friction=friction_of(name),
@@ -89,10 +95,11 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
             rows.append(dict(friction=name, amplitude_m=a, **{k: r[k] for k in COLUMNS[2:]}))
             bar.set_postfix_str(f"{name} +-{1e3 * a:g} mm")
             bar.update()
-        random_rows = []
+            if out is not None:
+                write(_summary(spring, rows, random_rows, frictions, settings), out)
         if random_s:
             t, d = road_deflection(road_class, duration=random_s, seed=seed)
-            for name in frictions:
+            for name in random_frictions:
                 r = stand_random(pre, t, d, offset=offset, friction=friction_of(name), t_ramp=0.5 / frequency,
                                  fade_s=0.5 / frequency)
                 mine = [x for x in rows if x["friction"] == name]
@@ -102,6 +109,15 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
                                                            [x["dynamic_stiffness_N_m"] for x in mine]),
                     friction_power_W=r["friction_power_W"], wall_s=r["wall_s"]))
                 bar.update()
+                if out is not None:
+                    write(_summary(spring, rows, random_rows, frictions, settings), out)
+    return _summary(spring, rows, random_rows, frictions, settings)
+
+
+def _summary(spring, rows, random_rows, frictions, settings):
+    """sweep's result from its rows: references and break-loose amplitudes."""
+    from .stages import rate_tip_contact
+
     refs = dict(rate_stepped_stack_N_m=float(rate_stepped_stack(spring)), rate_tip_contact_N_m=float(rate_tip_contact(spring)),
                 rate_bonded_N_m=float(rate_stepped_stack(spring, bonded=True)))
     free = [x for x in rows if x["friction"] == "none"]
@@ -115,10 +131,7 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
         k = [x["dynamic_stiffness_N_m"] for x in mine]
         breakaway[name] = dict(amplitude_m=break_loose([x["amplitude_m"] for x in mine], k, k_free),
                                small_over_free=k[0] / k_free, small_over_bonded=k[0] / refs["rate_bonded_N_m"])
-    return dict(rows=rows, random=random_rows, references=refs, breakaway=breakaway,
-                settings=dict(spring=spring.name, elements=pre.state.n_elements, dt_s=pre.state.dt,
-                              frequency_hz=frequency, cycles=cycles, offset_m=offset, random_s=random_s,
-                              road_class=road_class, seed=seed))
+    return dict(rows=rows, random=random_rows, references=refs, breakaway=breakaway, settings=dict(settings))
 
 
 def _write_table(path, rows, columns):
@@ -154,7 +167,7 @@ def run_sweep(spring, out, mesh=None, scaling="auto", progress=True, **kw):
     spring = spring if mesh is None else remesh(spring, mesh)
     t0 = time.perf_counter()
     pre = preload(spring, solver=quasi_static_solver(scaling))
-    result = sweep(pre, progress=progress, **kw)
+    result = sweep(pre, progress=progress, out=out, **kw)
     result["settings"].update(scaling=scaling, mesh=mesh, preload_wall_s=pre.report["wall_s"],
                               wall_s=time.perf_counter() - t0)
     write(result, out)
