@@ -50,7 +50,7 @@ def quasi_static_solver(scaling="auto"):
     scaling "auto": fibre mass scaling to QUASI_STATIC_FIBRE_DT or what the spring allows; "none": the
     lumped mass; a number: fibre scaling to that step (s), refused if the spring cannot reach it.
     Conventional (added) mass is not used: at a fixed stand frequency it raises the inertial force by the
-    mass factor (stand_small at 20 Hz, mass x 7: 4.4 % of the clamp force against 0.6 %), and a dynamic
+    mass factor (stand_small at 20 Hz, mass x 8.5: 5.4 % of the clamp force against 0.61 %), and a dynamic
     relaxation needs as many steps with it as without (every frequency falls alike)."""
     if scaling == "none":
         return Solver(energy_every=200)
