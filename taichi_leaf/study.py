@@ -60,8 +60,8 @@ SPEED = 20.0
 # bends right with one), one across the width: 122 hex8. 60 mm puts one element on each half of the 120 mm
 # clamp: 50 mm gave 30 mm clamp elements, whose stretch along the leaf capped the fibre-scaled step at
 # 3.7 us. ROAD_FIBRE_DT: the fibre mass scaling of this mesh (mass_scaling; unscaled 1.8 us, the measured
-# limit with every fibre frozen 5.15 us, set by the contact penalty; in-plane modes below 200 Hz move
-# < 0.7 %). The 1,740-element file mesh costs ~10x more per simulated second (README, road-run figures).
+# limit with every fibre frozen 5.15 us, set by the contact penalty and six 41 mm tip elements (README);
+# in-plane modes below 200 Hz move < 0.7 %). The 1,740-element file mesh costs ~10x more per simulated second (README, road-run figures).
 ROAD_MESH = {"element_length": 0.06, "through_thickness": 1, "across_width": 1}
 ROAD_FIBRE_DT = 5.0e-6
 _MESH_FIELDS = {"element_length": "element_length", "through_thickness": "n_thickness", "across_width": "n_width"}
