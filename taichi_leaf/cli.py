@@ -16,7 +16,7 @@ from .checkpoint import EVERY_S
 from .files import dumps_json, out_dir, out_file, read_toml, write_json
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
-SWEEPS = ("study", "uncertainty")       # the commands that run a sweep (taichi_leaf.sweep)
+SWEEPS = ("study", "uncertainty", "sensitivity")       # the commands that run a sweep (taichi_leaf.sweep)
 
 
 def _init(args):
@@ -87,9 +87,11 @@ def _where(args):
         f"{args.jobs or os.cpu_count()} local worker processes"
 
 
-def _road_sweep(args):
-    """The out folder made (``_sweep_out``); (frictions, classes, keyword arguments) of the road options that
-    study and uncertainty share."""
+def _road_sweep(args, check=None):
+    """``check()`` (the command's own checks), the out folder made (``_sweep_out``); (frictions, classes, keyword
+    arguments) of the road options that study, uncertainty and sensitivity share."""
+    if check is not None:
+        check()
     _sweep_out(args, [args.spring])
     return args.frictions.split(","), args.classes.split(","), dict(
         duration=args.duration if args.duration is not None else 2.5 if args.quick else 20.0, fade=args.fade,
@@ -144,6 +146,37 @@ def cmd_uncertainty(args):
         return 0
     print(f"figure: {uncertainty_figure(args.out)}")
     return 0
+
+
+def cmd_sensitivity(args):
+    """What carries the friction effect: one-at-a-time sensitivity of the rusty vs graphite A(8) and T differences."""
+    from .sensitivity import factors, sensitivity
+
+    known = factors()
+    names = args.factors.split(",")
+    levels = {n: [t for t in getattr(args, known[n].option[2:].replace("-", "_")).split(",") if t] if n in known else []
+              for n in names}
+    _, classes, kw = _road_sweep(args, check=lambda: _check_sensitivity(args, levels))
+    print(f"sensitivity: {args.spring}, factors {', '.join(names)}, classes {', '.join(classes)}, {kw['duration']} s of "
+          f"road seed {args.seed}, on {_where(args)}; files in {args.out}", flush=True)
+    sensitivity(args.spring, args.out, levels, classes, args.seed, **kw)
+    print(Path(args.out, "sensitivity.md").read_text())
+    try:
+        from .viz.sensitivity import tornado_figure
+    except ImportError as e:
+        print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
+        return 0
+    print(f"figure: {tornado_figure(args.out)}")
+    return 0
+
+
+def _check_sensitivity(args, levels):
+    """The factors and levels checked against the spring before the out folder is made."""
+    from .sensitivity import plan
+    from .spring import load_spring
+    from .study import ROAD_MESH, remesh
+
+    plan(levels, remesh(load_spring(args.spring), ROAD_MESH), ROAD_MESH)
 
 
 def _run_out(args, path, inputs):
@@ -572,6 +605,27 @@ def build_parser():
     p.add_argument("--frictions", default="dry_clean,rusty_dry,graphite_grease",
                    help="Table 2 presets (with their sigmas), comma-separated")
     p.set_defaults(func=cmd_uncertainty)
+
+    p = command("sensitivity", cmd_sensitivity.__doc__, cmd_sensitivity.__doc__ + " Each factor moves one modelling "
+                "choice to each of its levels, everything else as the study runs it; both surfaces on the same road "
+                "(one seed); the effect of a level is its paired difference minus the baseline's, in percentage "
+                "points (taichi_leaf/sensitivity.py). Writes sensitivity.csv / .md, sweep.csv, fig_tornado.png.")
+    road_options(p, "sensitivity")
+    p.set_defaults(classes="A,C", frictions="rusty_dry,graphite_grease")
+    p.add_argument("--seed", type=_number(int, positive=False), default=1, help="the road seed of every case")
+    p.add_argument("--factors", default="gamma,penalty_scale,damping_percent,clearance,element_length,T_definition",
+                   help="factors to vary, comma-separated, run in this order (element_length, a finer mesh, is the "
+                        "costliest)")
+    p.add_argument("--gamma", default="0,100", help="s/m, friction decay of eq. (2) (baseline 20)")
+    p.add_argument("--penalty-scale", default="0.025,0.4", help="contact penalty scale, > 0 (baseline 0.1)")
+    p.add_argument("--damping-percent", default="0,20", help="contact damping, %% of critical, 0..100 (baseline 10)")
+    p.add_argument("--clearance", default="0.0005", help="m, leaf nip: lower leaves' tips lowered (baseline 0)")
+    p.add_argument("--element-length", default="0.045", help="m, element length along the leaves (baseline: the "
+                   "study mesh's 0.06)")
+    p.add_argument("--t-definitions", default="seat_axle,lowpass_20hz,wk_weighted",
+                   help="T measured otherwise, from the baseline's signals (no runs): seat_axle (RMS seat / axle), "
+                        "lowpass_20hz (both 20 Hz low-passed), wk_weighted (both Wk-weighted); baseline body_axle")
+    p.set_defaults(func=cmd_sensitivity)
 
     p = command("bench", "element-cycles/s of the kernels against the numpy baseline; or --contact, --stand, --road")
     p.add_argument("--sizes", type=_number(int), nargs="+", default=[1000, 10000, 100000],

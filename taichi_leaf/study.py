@@ -136,12 +136,13 @@ def _fail(path, msg):
     raise ValueError(f"{path}: {msg}")
 
 
-def static_vehicle(spring, friction, vehicle, solver):
-    """Stages 1 and 2 of a road run: the preload (with ``solver``), then the static vehicle load."""
+def static_vehicle(spring, friction, vehicle, solver, **contact):
+    """Stages 1 and 2 of a road run: the preload (with ``solver``; ``contact``: damping_percent, penalty_scale
+    of stages.preload, its defaults if not given; the later stages keep them), then the static vehicle load."""
     from .stages import preload
     from .vehicle import static_load
 
-    return static_load(preload(spring, friction=friction, solver=solver), vehicle)
+    return static_load(preload(spring, friction=friction, solver=solver, **contact), vehicle)
 
 
 def run_road(cfg, out=None, progress=True, on_sample=None, resume=False, checkpoint_every=EVERY_S):
@@ -179,13 +180,17 @@ PROGRESS_S = 0.05       # s of simulated road between a case's progress reports
 
 def _loaded(p):
     """Sweep setup of road cases: preload and static load of the spring with one friction, as
-    ``vehicle.loaded_content`` (meta, arrays) that every road of that friction starts from."""
+    ``vehicle.loaded_content`` (meta, arrays) that every road of that friction starts from. Optional keys (a
+    modelling variant, taichi_leaf.sensitivity): clearance (m, Spring.clearance), contact (static_vehicle)."""
     from .contact import Friction
     from .spring import load_spring
     from .vehicle import loaded_content
 
     spring = remesh(load_spring(p["spring"]), p["mesh"])
-    return loaded_content(static_vehicle(spring, Friction(**p["friction"]), Vehicle(), road_solver(*p["scaling"])))
+    if "clearance" in p:
+        spring = dataclasses.replace(spring, clearance=p["clearance"])
+    return loaded_content(static_vehicle(spring, Friction(**p["friction"]), Vehicle(), road_solver(*p["scaling"]),
+                                         **p.get("contact", {})))
 
 
 def _road_case(p, base, progress, folder):
@@ -217,17 +222,20 @@ def _road_case(p, base, progress, folder):
 
 
 def road_sweep(name, spring_path, frictions, classes, seeds, duration, mesh=None, fade=0.5, skip=None,
-               scaling=(None, "auto"), arch="cpu", tags=None):
+               scaling=(None, "auto"), arch="cpu", tags=None, variants=None):
     """A ``sweep.Sweep`` of road runs: for every friction of ``frictions`` (case-name prefix -> Friction) one
     setup (preload and static load, ``_loaded``) and from it every class x seed road (``_road_case``). Case keys
     <prefix>_<class>, with several seeds <prefix>_<class>_s<seed>. ``tags`` (prefix -> dict) go into each row
-    (default: surface_condition = the prefix). Cost: simulated road s."""
+    (default: surface_condition = the prefix). ``variants`` (prefix -> dict): setup keys that replace or add to
+    the prefix's (mesh, clearance, contact: ``_loaded``). Cost: simulated road s."""
     from .sweep import Case, Sweep
 
     spring_path = Path(spring_path).resolve()
     mesh = ROAD_MESH if mesh is None else mesh
     tags = tags or {k: dict(surface_condition=k) for k in frictions}
-    setups = {k: dict(spring=str(spring_path), mesh=mesh, friction=dataclasses.asdict(f), scaling=list(scaling))
+    variants = variants or {}
+    setups = {k: {**dict(spring=str(spring_path), mesh=mesh, friction=dataclasses.asdict(f), scaling=list(scaling)),
+                  **variants.get(k, {})}
               for k, f in frictions.items()}
     cases = tuple(Case(f"{k}_{c}" + (f"_s{s}" if len(seeds) > 1 else ""),
                        dict(road_class=c, seed=s, duration=duration, fade=fade, skip=skip, tags=tags[k]), k, duration)
