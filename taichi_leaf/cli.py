@@ -139,12 +139,19 @@ def cmd_uncertainty(args):
           f"files in {args.out}", flush=True)
     uncertainty(args.spring, args.out, args.samples, args.order, surfaces, classes, args.seed, **kw)
     print(Path(args.out, "uncertainty.md").read_text())
+    return _figure("uncertainty", "uncertainty_figure", args.out)
+
+
+def _figure(module, name, folder):
+    """Print the path of the figure taichi_leaf.viz.<module>.<name>(folder) writes; without matplotlib, why not."""
+    import importlib
+
     try:
-        from .viz.uncertainty import uncertainty_figure
+        make = getattr(importlib.import_module(f".viz.{module}", __package__), name)
     except ImportError as e:
         print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
         return 0
-    print(f"figure: {uncertainty_figure(args.out)}")
+    print(f"figure: {make(folder)}")
     return 0
 
 
@@ -161,13 +168,7 @@ def cmd_sensitivity(args):
           f"road seed {args.seed}, on {_where(args)}; files in {args.out}", flush=True)
     sensitivity(args.spring, args.out, levels, classes, args.seed, **kw)
     print(Path(args.out, "sensitivity.md").read_text())
-    try:
-        from .viz.sensitivity import tornado_figure
-    except ImportError as e:
-        print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
-        return 0
-    print(f"figure: {tornado_figure(args.out)}")
-    return 0
+    return _figure("sensitivity", "tornado_figure", args.out)
 
 
 def _check_sensitivity(args, levels):
