@@ -226,7 +226,8 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
         ts = st.ts
         cycle = _last_cycle(np.array(record.last), amplitude, frequency, t_ramp) if simulated_s is None else {}
         rows.append(dict(scaling=scaling, dt_s=st.dt, dt_critical_s=ts.dt_critical, dt_stable_s=ts.dt_stable,
-                         mass_scaling=st.solver.mass_scaling_dt is not None, fibre_scaling_dt=st.solver.fibre_scaling_dt,
+                         mass_scaling=st.solver.mass_scaling_dt is not None,
+                         fibre_scaling_dt=st.solver.fibre_scaling_dt,
                          added_mass_kg=ts.added_mass, added_mass_percent=float(ts.added_mass_percent),
                          fibre_inertia_kg=ts.fibre["inertia_kg"] if ts.fibre else 0.0, simulated_s=simulated,
                          steps=steps, sample_every=every, wall_s=wall, wall_s_per_simulated_s=wall / simulated,

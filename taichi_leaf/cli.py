@@ -225,7 +225,8 @@ def cmd_stand_sweep(args):
                   cycles=args.cycles, offset=args.offset, random_s=args.random_s, road_class=args.road_class,
                   seed=args.seed)
     for x in r["rows"]:
-        print(f"  {x['friction']:>16} +-{1e3 * x['amplitude_m']:<6g} mm: dynamic {x['dynamic_stiffness_N_m'] / 1e3:8.1f} kN/m, "
+        print(f"  {x['friction']:>16} +-{1e3 * x['amplitude_m']:<6g} mm: dynamic "
+              f"{x['dynamic_stiffness_N_m'] / 1e3:8.1f} kN/m, "
               f"loss factor {x['loss_factor']:.3f}, loop {x['loop_area_J']:.4g} J")
     for name, b in r["breakaway"].items():
         a = b["amplitude_m"]

@@ -31,7 +31,8 @@ from .files import read_toml, write_json
 from .spring import load_spring
 from .stages import SAMPLES_PER_CYCLE, SCALINGS
 
-_KEYS = {"run": {"kind", "spring", "friction", "out", "state", "scaling"}, "stand": {"amplitude", "frequency", "cycles", "offset"}}
+_KEYS = {"run": {"kind", "spring", "friction", "out", "state", "scaling"},
+         "stand": {"amplitude", "frequency", "cycles", "offset"}}
 
 
 def _fail(path, msg):

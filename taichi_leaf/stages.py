@@ -611,7 +611,8 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
             csv.close()
     last = dict.fromkeys(("loop_area_J", "loop_area_sampled_J", "friction_J_cycle", "damping_J_cycle",
                           "secant_stiffness_N_m", "dynamic_stiffness_N_m", "loss_angle_deg", "loss_factor",
-                          "reversal_stiffness_N_m", "kinetic_max_last_J", "force_amplitude_N", "force_peak_N", "inertial_amplitude_N", "inertial_ratio"))
+                          "reversal_stiffness_N_m", "kinetic_max_last_J", "force_amplitude_N", "force_peak_N",
+                          "inertial_amplitude_N", "inertial_ratio"))
     if status == "done":
         last = _last_cycle(np.array(record.last), amplitude, frequency, t_ramp)
     h = None if record.history is None else np.array(record.history)

@@ -68,7 +68,8 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
           road_class="A", seed=1, progress=True, cases=None, random_frictions=None, out=None):
     """Stand cycles of ``pre`` (a frictionless ``stages.Preloaded``) for every friction and amplitude, the
     last of ``cycles`` measured, and with ``random_s`` > 0 a random-input run per friction (``road_deflection``
-    of that many seconds about the same offset, ramp and fade-in of half a cycle each). Returns dict(rows (COLUMNS), random (RANDOM_COLUMNS),
+    of that many seconds about the same offset, ramp and fade-in of half a cycle each). Returns dict(rows
+    (COLUMNS), random (RANDOM_COLUMNS),
     references: rate_stepped_stack_N_m / rate_tip_contact_N_m (frictionless beam theory), rate_bonded_N_m,
     breakaway: friction -> dict(amplitude_m (``break_loose``), small_over_free: stiffness at the smallest
     amplitude over the frictionless one, small_over_bonded). cases: (friction, amplitude) pairs instead of
@@ -118,7 +119,8 @@ def _summary(spring, rows, random_rows, frictions, settings):
     """sweep's result from its rows: references and break-loose amplitudes."""
     from .stages import rate_tip_contact
 
-    refs = dict(rate_stepped_stack_N_m=float(rate_stepped_stack(spring)), rate_tip_contact_N_m=float(rate_tip_contact(spring)),
+    refs = dict(rate_stepped_stack_N_m=float(rate_stepped_stack(spring)),
+                rate_tip_contact_N_m=float(rate_tip_contact(spring)),
                 rate_bonded_N_m=float(rate_stepped_stack(spring, bonded=True)))
     free = [x for x in rows if x["friction"] == "none"]
     k_free = float(np.mean([x["dynamic_stiffness_N_m"] for x in free])) if free else refs["rate_stepped_stack_N_m"]

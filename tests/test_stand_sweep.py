@@ -38,7 +38,8 @@ def test_frictionless_stiffness_is_amplitude_independent_and_lossless(swept):
           f"{large['dynamic_stiffness_N_m']:.5g} N/m at +-0.1 / 1 mm, loss factor {small['loss_factor']:.2g} / "
           f"{large['loss_factor']:.2g}, after reversal {small['reversal_stiffness_N_m']:.4g} / "
           f"{large['reversal_stiffness_N_m']:.4g} N/m; beam theory {meta['references']['rate_stepped_stack_N_m']:.4g} "
-          f"(tip contact {meta['references']['rate_tip_contact_N_m']:.4g}), bonded {meta['references']['rate_bonded_N_m']:.4g}")
+          f"(tip contact {meta['references']['rate_tip_contact_N_m']:.4g}), "
+          f"bonded {meta['references']['rate_bonded_N_m']:.4g}")
     # Issue's 1 %: without friction the stack is linear elastic up to the geometry (+-1 mm on a 0.3 m span).
     assert small["dynamic_stiffness_N_m"] == pytest.approx(large["dynamic_stiffness_N_m"], rel=0.01)
     # Loss factor ~0: only the contact's viscous normal damping dissipates (7e-4 measured at 1 mm), and the
@@ -56,7 +57,8 @@ def test_friction_stiffness_falls_loop_grows_and_lock_up_lies_between_frictionle
     k_free, k_bonded = meta["references"]["frictionless_dynamic_N_m"], meta["references"]["rate_bonded_N_m"]
     b = meta["breakaway"]["rusty_dry"]
     print(f"\nstand_small rusty_dry: dynamic stiffness {small['dynamic_stiffness_N_m']:.4g} / "
-          f"{large['dynamic_stiffness_N_m']:.4g} N/m, loop area {small['loop_area_J']:.3g} / {large['loop_area_J']:.4g} J, "
+          f"{large['dynamic_stiffness_N_m']:.4g} N/m, loop area {small['loop_area_J']:.3g} / "
+          f"{large['loop_area_J']:.4g} J, "
           f"loss factor {small['loss_factor']:.3g} / {large['loss_factor']:.3g} at +-0.1 / 1 mm; smallest amplitude "
           f"{b['small_over_free']:.2f} x frictionless, {b['small_over_bonded']:.2f} x bonded; breaks loose at "
           f"{b['amplitude_m']}")
@@ -98,4 +100,5 @@ def test_stand_sweep_bad_input_is_named(tmp_path, capsys):
     assert main(["stand-sweep", "--frictions", "none,rusy", "--out", str(tmp_path / "x")]) == 2
     assert "--frictions" in capsys.readouterr().err
     assert main(["stand-sweep", "--frequency", "1e5", "--out", str(tmp_path / "x")]) == 2
-    assert "--frequency 100000: a cycle must span 200 time steps" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    err = capsys.readouterr().err
+    assert "--frequency 100000: a cycle must span 200 time steps" in err and not (tmp_path / "x").exists()
