@@ -71,6 +71,7 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
     of that many seconds about the same offset, ramp and fade-in of half a cycle each). Returns dict(rows
     (COLUMNS), random (RANDOM_COLUMNS),
     references: rate_stepped_stack_N_m / rate_tip_contact_N_m (frictionless beam theory), rate_bonded_N_m,
+    frictionless_dynamic_N_m (the mu = 0 run of the largest amplitude),
     breakaway: friction -> dict(amplitude_m (``break_loose``), small_over_free: stiffness at the smallest
     amplitude over the frictionless one, small_over_bonded). cases: (friction, amplitude) pairs instead of
     every friction at every amplitude; random_frictions: those of the random runs (default ``frictions``);
@@ -122,8 +123,10 @@ def _summary(spring, rows, random_rows, frictions, settings):
     refs = dict(rate_stepped_stack_N_m=float(rate_stepped_stack(spring)),
                 rate_tip_contact_N_m=float(rate_tip_contact(spring)),
                 rate_bonded_N_m=float(rate_stepped_stack(spring, bonded=True)))
-    free = [x for x in rows if x["friction"] == "none"]
-    k_free = float(np.mean([x["dynamic_stiffness_N_m"] for x in free])) if free else refs["rate_stepped_stack_N_m"]
+    # the frictionless stiffness from the mu = 0 run of the largest amplitude: its force stands highest above
+    # the ringing that the ramp leaves (friction damps it, mu = 0 hardly), beam theory without such a run
+    free = sorted((x for x in rows if x["friction"] == "none"), key=lambda x: x["amplitude_m"])
+    k_free = free[-1]["dynamic_stiffness_N_m"] if free else refs["rate_stepped_stack_N_m"]
     refs["frictionless_dynamic_N_m"] = k_free if free else None
     breakaway = {}
     for name in frictions:
