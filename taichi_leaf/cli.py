@@ -433,11 +433,28 @@ def cmd_synth(args):
         effects[owners[0]][key] = value
     out_dir(args.out, args.overwrite, inputs=[args.run_file])
     _init(args)
-    out, model = synthesize(args.run_file, args.out, effects, noise=args.noise, lowpass_hz=args.lowpass,
-                            sample_rate=args.sample_rate, seed=args.seed)
-    print(f"{out}: experiment.toml, data.csv, truth.json ({effects or 'baseline'}, noise {args.noise}, low-pass "
-          f"{model.exp.lowpass} Hz, {model.fs:g} Hz)")
+    out, _ = synthesize(args.run_file, args.out, effects, noise=args.noise, lowpass_hz=args.lowpass,
+                        sample_rate=args.sample_rate, seed=args.seed, runs=args.stand_run or None, repeats=args.repeats)
+    several = bool(args.stand_run) or args.repeats > 1
+    print(f"{out}: experiment.toml, {'record folders' if several else 'data.csv'}, truth.json "
+          f"({effects or 'baseline'}, noise {args.noise})")
     return 0
+
+
+def _stand_run(text):
+    """--stand-run AMPLITUDE_M:FREQUENCY_HZ[:CYCLES] of synth."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        a, f = float(parts[0]), float(parts[1])
+        cycles = int(parts[2]) if len(parts) == 3 else None
+        if not (a > 0 and f > 0 and (cycles is None or cycles >= 1)):
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--stand-run {text!r}: expected AMPLITUDE_M:FREQUENCY_HZ[:CYCLES], "
+                                         f"numbers > 0") from None
+    return dict(amplitude=a, frequency=f, offset=a, **({} if cycles is None else dict(cycles=cycles)))
 
 
 def cmd_diagnose(args):
@@ -451,9 +468,13 @@ def cmd_diagnose(args):
     _init(args)
     r = diagnose(exp, args.out)
     fr = r["forward_runs"]
+    floor = f"{r['noise_floor']['nrmse']:.4f} ({r['noise_floor']['method']})" if r["noise_floor"] else "not estimated"
     print(f"effect: {r['effect']} {r['parameters']}; gap {r['gap_before']:.4f} -> {r['gap_after']:.4f} "
-          f"(held out {r['gap_holdout_before']:.4f} -> {r['gap_holdout_after']:.4f}); {fr['stand_runs']} stand runs, "
-          f"{fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
+          f"(held out {r['gap_holdout_before']:.4f} -> {r['gap_holdout_after']:.4f}), noise floor {floor}; "
+          f"{fr['stand_runs']} stand runs, {fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
+    for line in (r["missing"], r["indistinct"] and "cannot separate " + " and ".join(r["indistinct"]["effects"])):
+        if line:
+            print(line)
     return 0
 
 
@@ -685,6 +706,11 @@ def build_parser():
     p.add_argument("--sample-rate", type=_number(), default=None,
                    help="Hz (default: the file's, else 50 per cycle)")
     p.add_argument("--seed", type=_number(int, positive=False), default=0, help="noise seed")
+    p.add_argument("--stand-run", type=_stand_run, action="append", default=[], help="AMPLITUDE_M:FREQUENCY_HZ"
+                   "[:CYCLES] (offset = amplitude): a record of this stand run instead of the file's (repeat for "
+                   "several: an experiment of several records)")
+    p.add_argument("--repeats", type=_number(int), default=1, help="records per stand run (their spread is the "
+                   "diagnosis' noise floor)")
     p.add_argument("--out", required=True, help="folder to write (measured-data format, README 'Diagnosis')")
     overwrite(p)
     p.set_defaults(func=cmd_synth)

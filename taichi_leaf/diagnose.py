@@ -1,9 +1,8 @@
-"""Diagnosis workflow: where the model and a measurement disagree, which missing effect explains it.
+"""Diagnosis workflow: where the model and a measurement disagree, which missing effects explain it.
 
-Measured-data format: a folder with ``experiment.toml`` and ``data.csv``.
-
-experiment.toml is a run file (``taichi_leaf.experiment``: [run] kind, spring, friction = the baseline
-model; [stand] the excitation) with, besides::
+Measured-data format. A *record* is a folder with ``experiment.toml`` and ``data.csv``; experiment.toml
+is a run file (``taichi_leaf.experiment``: [run] kind, spring, friction = the baseline model; [stand] the
+excitation) with, besides::
 
     [run]
     kind = "stand"                   # or "road" (accepted; its diagnosis needs the vehicle coupling)
@@ -15,49 +14,66 @@ model; [stand] the excitation) with, besides::
     lowpass = 1000.0                 # Hz, optional: the sensors' low-pass (2nd-order Butterworth, causal),
                                      # applied to the simulated channels as well
     noise = 0.01                     # optional, informative (synthetic data: the noise level used)
-    [diagnose]                       # optional
+    [diagnose]                       # optional (see below)
+
+An *experiment of several records* (stand runs at other amplitudes / frequencies, repeats of one) is a
+folder whose experiment.toml lists them; they share the baseline (kind, spring, friction)::
+
+    [experiment]
+    records = ["a1", "a1_repeat", "a2"]   # record folders, relative to this file (no [diagnose] of their own)
+    [diagnose]
     candidates = ["interleaf_friction", "viscous_damping"]   # default: all of effects.EFFECTS
-    holdout_cycles = 1               # the last cycles of the record, not used for the calibration
+    holdout_cycles = 1               # the last cycles of every record, not used for the calibration
     evidence = 10.0                  # BIC difference an effect must win by (default 10: 'very strong')
-    [diagnose.bounds.interleaf_friction]
-    mu = [0.0, 0.8]                  # must contain the baseline's value
+    [diagnose.bounds.static_kinetic_friction]
+    mu_s = [0.0, 0.8]                # must contain the baseline's value; a number (or [v, v]) fixes it
+    [diagnose.design]                # optional: the stand runs the user can make, to tell candidates apart
+    amplitudes = [0.0005, 0.001]     # m
+    frequencies = [20.0, 40.0]       # Hz
+    cycles = 2                       # offset: the amplitude (clamp from 0 to 2 amplitudes) unless given
 
 data.csv: stand ``time_s, displacement_m, force_N`` (time from the start of the stand motion,
 displacement = clamp up from the preloaded state, force = net upward clamp force); road ``time_s,
 road_m, acc_axle, acc_body, acc_seat``. Uniformly sampled, increasing time, no NaN.
 
-``diagnose``: the baseline's gap (NRMSE of the force over the calibration window, and signature features);
-each candidate effect calibrated (bounded: a piecewise-linear surrogate search in one parameter, a bounded
-Gauss-Newton from the nested effect's optimum for three, the dashpot in closed form as it is linear);
-the candidates ranked by BIC with the effective number of independent samples of the residual
-(n_eff = n (1 - rho) / (1 + rho), rho its lag-1 autocorrelation: low-passed noise is not n independent
-samples); ``none`` unless the best effect beats the baseline by ``evidence``; the winner checked on the
-held-out cycles. ``synthesize`` writes twin-experiment data in this format.
+``diagnose``: the noise floor from the record itself (the spread of repeated records of one excitation;
+without repeats the cycle-to-cycle spread, an upper bound); forward selection of effects: every candidate
+calibrated jointly with those already taken (bounded: a scrambled Sobol design over the bounds, then
+a Gauss-Newton refinement on regression Jacobians from the best start: ``refine``), ranked by BIC with the effective number of
+independent samples (n_eff = n (1 - rho) / (1 + rho), rho the residual's lag-1 autocorrelation), taken if
+it wins by ``evidence``, until the misfit is no longer significant above the noise floor; 95 % intervals
+from the Jacobian; when the best two are within the margin, the stand run of [diagnose.design] that tells
+them apart best; the answer checked on the held-out cycles. ``synthesize`` writes twin-experiment data.
 """
 
 import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+from scipy import signal, stats
 from scipy.optimize import lsq_linear
+from scipy.stats import qmc
 
 from . import effects as fx
 from . import interrupt
-from .experiment import load_run
-from .files import write_json
+from .experiment import load_run, step_estimate
+from .files import read_toml, write_json
 from .io import read_csv, write_csv
+from .stages import SAMPLES_PER_CYCLE
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")
+DIAGNOSE_KEYS = {"candidates", "holdout_cycles", "bounds", "evidence", "design"}
 EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", "noise", "seed"},
-         "diagnose": {"candidates", "holdout_cycles", "bounds", "evidence"}}
+         "diagnose": DIAGNOSE_KEYS}
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
-METRIC = "nrmse_force: RMS of the force residual / range of the measured force, over the window"
+SIGNIFICANCE = 0.01      # a misfit above the noise floor is significant at this level (F test)
+METRIC = ("nrmse_force: RMS of the force residual / range of the measured force, over the window (pooled over "
+          "the records, each by its own range)")
 ROAD_MESSAGE = "road diagnosis needs the vehicle coupling (issue #5), not available yet"
 ROAD_NOT_WIRED = ("road diagnosis: the vehicle coupling (taichi_leaf.vehicle.road_run) exists, but the diagnosis "
                   "runs stand records only so far (road records: format checked, forward model not wired)")
@@ -70,8 +86,8 @@ def road_message():
 
 
 @dataclass
-class Experiment:
-    """A parsed, checked experiment.toml (and its data, if read)."""
+class Record:
+    """One parsed, checked record (experiment.toml of a run, its data if read)."""
 
     path: Path
     cfg: dict
@@ -79,10 +95,6 @@ class Experiment:
     sample_rate: float = None
     lowpass: float = None
     noise: float = None
-    candidates: tuple = tuple(fx.EFFECTS)
-    holdout_cycles: int = 1
-    evidence: float = EVIDENCE
-    bounds: dict = field(default_factory=dict)      # effect -> {param: (lo, hi)}
     data: dict = None
     data_path: Path = None
 
@@ -98,6 +110,39 @@ class Experiment:
     def duration(self):
         return self.t_ramp + self.cfg["cycles"] / self.cfg["frequency"]
 
+    @property
+    def name(self):
+        return self.path.parent.name
+
+    def excitation(self):
+        c = self.cfg
+        return dict(amplitude=c["amplitude"], frequency=c["frequency"], cycles=c["cycles"], offset=c["offset"])
+
+
+@dataclass
+class Experiment:
+    """A parsed, checked experiment: its records and the [diagnose] settings."""
+
+    path: Path
+    records: list
+    candidates: tuple = tuple(fx.EFFECTS)
+    holdout_cycles: int = 1
+    evidence: float = EVIDENCE
+    bounds: dict = field(default_factory=dict)      # effect -> {param: (lo, hi)}, lo == hi: fixed
+    design: list = None                             # [{amplitude, frequency, cycles, offset}] the user can run
+
+    @property
+    def kind(self):
+        return self.records[0].kind
+
+    @property
+    def base(self):
+        return self.records[0].base
+
+    @property
+    def cfg(self):
+        return self.records[0].cfg
+
 
 def _fail(path, msg):
     raise ValueError(f"{path}: {msg}")
@@ -109,60 +154,126 @@ def _positive(path, where, val, unit):
     return float(val)
 
 
-def load_experiment(path, read_data=True):
-    """Parse and check an experiment: ``path`` is the folder (experiment.toml + data.csv) or the TOML.
-    Errors name the file and the field (table and key, CSV column and row)."""
+def _toml_path(path):
     path = Path(path)
     toml = path / "experiment.toml" if path.is_dir() else path
     if not toml.is_file():
         _fail(toml, "no experiment.toml here" if path.is_dir() or path.suffix != ".toml" else "no such file")
-    cfg = load_run(toml, extra=EXTRA, kinds=("stand", "road"))
+    return toml
+
+
+def load_record(path, read_data=True, extra=EXTRA):
+    """Parse and check one record: ``path`` is the folder (experiment.toml + data.csv) or the TOML.
+    Errors name the file and the field (table and key, CSV column and row)."""
+    toml = _toml_path(path)
+    cfg = load_run(toml, extra=extra, kinds=("stand", "road"))
     tab = cfg["tables"]
-    ms, dg = tab.get("measurement", {}), tab.get("diagnose", {})
-    exp = Experiment(toml, cfg)
+    ms = tab.get("measurement", {})
+    rec = Record(toml, cfg)
     for key in ("sample_rate", "lowpass"):
         if key in ms:
-            setattr(exp, key, _positive(toml, f"[measurement] {key}", ms[key], "Hz"))
+            setattr(rec, key, _positive(toml, f"[measurement] {key}", ms[key], "Hz"))
     if "noise" in ms:
         val = ms["noise"]
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not (math.isfinite(val) and val >= 0):
             _fail(toml, f"[measurement] noise = {val!r}: must be a number >= 0 (fraction of the channel's range)")
-        exp.noise = float(val)
+        rec.noise = float(val)
     data_name = ms.get("data", "data.csv")
     if not isinstance(data_name, str):
         _fail(toml, f"[measurement] data = {data_name!r}: must be a file name")
-    exp.data_path = toml.parent / data_name
-    if exp.kind == "stand":
-        f = cfg["frequency"]
-        exp.t_ramp = (_positive(toml, "[stand] t_ramp", tab["stand"]["t_ramp"], "s") if "t_ramp" in tab["stand"]
-                      else 0.5 / f)
-        cands = dg.get("candidates", list(fx.EFFECTS))
-        if not isinstance(cands, list) or not cands or not all(isinstance(c, str) for c in cands):
-            _fail(toml, f"[diagnose] candidates = {cands!r}: must be a non-empty list of effect names")
-        for c in cands:
-            if c not in fx.EFFECTS:
-                _fail(toml, f"[diagnose] candidates: unknown effect {c!r}; known: {', '.join(fx.EFFECTS)}")
-        exp.candidates = tuple(dict.fromkeys(cands))
-        hc = dg.get("holdout_cycles", 1)
-        if isinstance(hc, bool) or not isinstance(hc, int) or not 1 <= hc < cfg["cycles"]:
-            _fail(toml, f"[diagnose] holdout_cycles = {hc!r}: must be an integer in [1, [stand] cycles - 1 = "
-                        f"{cfg['cycles'] - 1}] (a cycle for the calibration, at least one held out)")
-        exp.holdout_cycles = hc
-        if "evidence" in dg:
-            exp.evidence = _positive(toml, "[diagnose] evidence", dg["evidence"], "BIC units")
-        exp.bounds = _bounds(toml, dg.get("bounds", {}), exp)
+    rec.data_path = toml.parent / data_name
+    if rec.kind == "stand":
+        rec.t_ramp = (_positive(toml, "[stand] t_ramp", tab["stand"]["t_ramp"], "s") if "t_ramp" in tab["stand"]
+                      else 0.5 / cfg["frequency"])
     if read_data:
-        exp.data = _read_data(exp)
+        rec.data = _read_data(rec)
+    return rec
+
+
+def load_experiment(path, read_data=True):
+    """Parse and check an experiment: one record (its folder or TOML) or an [experiment] of several. The
+    records must be combinable (same kind, spring and baseline friction); errors name the file and key."""
+    toml = _toml_path(path)
+    tables = read_toml(toml, "experiment file")
+    if "experiment" not in tables:
+        rec = load_record(toml, read_data)
+        return _with_diagnose(Experiment(toml, [rec]), rec.cfg["tables"].get("diagnose", {}))
+    for table in tables:
+        if table not in ("experiment", "diagnose"):
+            _fail(toml, f"unknown table [{table}] beside [experiment]; known: [experiment], [diagnose] (the "
+                        f"records' own tables live in their folders)")
+    ex = tables["experiment"]
+    if not isinstance(ex, dict) or set(ex) - {"records"}:
+        _fail(toml, f"[experiment] has one key, records; got {', '.join(ex) if isinstance(ex, dict) else ex!r}")
+    names = ex.get("records")
+    if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
+        _fail(toml, f"[experiment] records = {names!r}: must be a non-empty list of record folders")
+    records = []
+    for i, name in enumerate(names):
+        folder = toml.parent / name
+        if not (folder / "experiment.toml").is_file() and not (folder.suffix == ".toml" and folder.is_file()):
+            _fail(toml, f"[experiment] records[{i}] = {name!r}: no record (experiment.toml) at {folder}")
+        rec = load_record(folder, read_data)
+        if "diagnose" in rec.cfg["tables"]:
+            _fail(rec.path, f"[diagnose]: a record of the experiment {toml} has none of its own (the "
+                            f"experiment's [diagnose] governs all records)")
+        records.append(rec)
+    first = records[0]
+    for i, rec in enumerate(records[1:], 1):
+        for key, what in (("kind", "kind"), ("spring", "spring"), ("friction", "friction")):
+            if repr(rec.cfg[key]) != repr(first.cfg[key]):
+                _fail(toml, f"[experiment] records[{i}] = {names[i]!r} cannot be combined with records[0] = "
+                            f"{names[0]!r}: [run] {what} differs ({rec.path}: {_short(rec.cfg[key])}, "
+                            f"{first.path}: {_short(first.cfg[key])}); one experiment has one baseline model")
+    return _with_diagnose(Experiment(toml, records), tables.get("diagnose", {}))
+
+
+def _short(value):
+    return getattr(value, "name", None) or repr(value)
+
+
+def _with_diagnose(exp, dg):
+    """The [diagnose] settings of an experiment, checked against its records."""
+    toml = exp.path
+    if not isinstance(dg, dict):
+        _fail(toml, f"diagnose = {dg!r}: must be a table [diagnose]")
+    for key in dg:
+        if key not in DIAGNOSE_KEYS:
+            _fail(toml, f"[diagnose] unknown key {key!r}; known: {', '.join(sorted(DIAGNOSE_KEYS))}")
+    if exp.kind != "stand":
+        return exp
+    cands = dg.get("candidates", list(fx.EFFECTS))
+    if not isinstance(cands, list) or not cands or not all(isinstance(c, str) for c in cands):
+        _fail(toml, f"[diagnose] candidates = {cands!r}: must be a non-empty list of effect names")
+    for c in cands:
+        if c not in fx.EFFECTS:
+            _fail(toml, f"[diagnose] candidates: unknown effect {c!r}; known: {', '.join(fx.EFFECTS)}")
+    exp.candidates = tuple(dict.fromkeys(cands))
+    least = min(r.cfg["cycles"] for r in exp.records)
+    hc = dg.get("holdout_cycles", 1)
+    if isinstance(hc, bool) or not isinstance(hc, int) or not 1 <= hc < least:
+        _fail(toml, f"[diagnose] holdout_cycles = {hc!r}: must be an integer in [1, [stand] cycles - 1 = "
+                    f"{least - 1}] (a cycle for the calibration, at least one held out, in every record)")
+    exp.holdout_cycles = hc
+    if "evidence" in dg:
+        exp.evidence = _positive(toml, "[diagnose] evidence", dg["evidence"], "BIC units")
+    exp.bounds = _bounds(toml, dg.get("bounds", {}), exp)
+    if "design" in dg:
+        exp.design = _design(toml, dg["design"], exp)
     return exp
 
 
 def _bounds(toml, given, exp):
-    """Bounds per candidate: defaults overridden by [diagnose.bounds.<effect>] <param> = [lo, hi]."""
+    """Bounds per candidate: defaults overridden by [diagnose.bounds.<effect>] <param> = [lo, hi] (or a
+    number: fixed); a candidate whose bounds leave a parameter without effect is refused."""
     if not isinstance(given, dict):
         _fail(toml, f"[diagnose] bounds = {given!r}: must be a table of [diagnose.bounds.<effect>] tables")
     for name in given:
         if name not in fx.EFFECTS:
             _fail(toml, f"[diagnose.bounds.{name}]: unknown effect {name!r}; known: {', '.join(fx.EFFECTS)}")
+        if name not in exp.candidates:
+            _fail(toml, f"[diagnose.bounds.{name}]: {name} is not among the [diagnose] candidates "
+                        f"({', '.join(exp.candidates)})")
     out = {}
     for name in exp.candidates:
         b = fx.default_bounds(name, exp.cfg["spring"])
@@ -173,10 +284,15 @@ def _bounds(toml, given, exp):
             where = f"[diagnose.bounds.{name}] {key}"
             if key not in b:
                 _fail(toml, f"{where}: unknown parameter; {name} has {', '.join(b)}")
+            val = [val, val] if isinstance(val, (int, float)) and not isinstance(val, bool) else val
             if not (isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) and not
-                    isinstance(v, bool) and math.isfinite(v) for v in val) and val[0] < val[1]):
-                _fail(toml, f"{where} = {val!r}: must be [lo, hi] with finite numbers lo < hi")
+                    isinstance(v, bool) and math.isfinite(v) for v in val) and val[0] <= val[1]):
+                _fail(toml, f"{where} = {table[key]!r}: must be [lo, hi] with finite numbers lo < hi, or a "
+                            f"number (fixed)")
             b[key] = (float(val[0]), float(val[1]))
+        why = fx.unidentifiable(name, b)
+        if why:
+            _fail(toml, f"[diagnose.bounds.{name}]: {why}: the candidate cannot be calibrated")
         for key, value in fx.baseline_values(name, exp.base).items():
             lo, hi = b[key]
             if not lo <= value <= hi:
@@ -186,16 +302,50 @@ def _bounds(toml, given, exp):
     return out
 
 
-def _read_data(exp):
+def _design(toml, table, exp):
+    """[diagnose.design]: amplitudes x frequencies (and cycles, offset) the user can run, each a stand run
+    the mesh can resolve; it needs two candidates to tell apart."""
+    where = "[diagnose.design]"
+    if len(exp.candidates) < 2:
+        _fail(toml, f"{where}: an experiment design tells candidates apart, and [diagnose] candidates = "
+                    f"{list(exp.candidates)!r} has fewer than two")
+    if not isinstance(table, dict):
+        _fail(toml, f"[diagnose] design = {table!r}: must be a table [diagnose.design]")
+    unknown = set(table) - {"amplitudes", "frequencies", "cycles", "offset"}
+    if unknown:
+        _fail(toml, f"{where} unknown key {sorted(unknown)[0]!r}; known: amplitudes, frequencies, cycles, offset")
+    lists = {}
+    for key, unit in (("amplitudes", "m"), ("frequencies", "Hz")):
+        val = table.get(key)
+        if not isinstance(val, list) or not val:
+            _fail(toml, f"{where} {key} = {val!r}: must be a non-empty list of numbers > 0 ({unit}): the stand "
+                        f"runs you can make")
+        lists[key] = [_positive(toml, f"{where} {key}", v, unit) for v in val]
+    cycles = table.get("cycles", exp.cfg["cycles"])
+    if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 1:
+        _fail(toml, f"{where} cycles = {cycles!r}: must be an integer >= 1")
+    dt = step_estimate(exp.cfg["spring"])
+    for f in lists["frequencies"]:
+        if f * SAMPLES_PER_CYCLE * dt > 1:
+            _fail(toml, f"{where} frequencies: {f:g} Hz: a cycle must span {SAMPLES_PER_CYCLE} time steps and this "
+                        f"mesh's step is about {dt:.2g} s: at most {1 / (SAMPLES_PER_CYCLE * dt):.3g} Hz")
+    offset = table.get("offset")
+    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, (int, float))):
+        _fail(toml, f"{where} offset = {offset!r}: must be a number (m)")
+    return [dict(amplitude=a, frequency=f, cycles=cycles, offset=a if offset is None else float(offset))
+            for a in lists["amplitudes"] for f in lists["frequencies"]]
+
+
+def _read_data(rec):
     """data.csv: the kind's columns, finite, time increasing and uniform, covering the excitation."""
-    p = exp.data_path
+    p = rec.data_path
     if not p.is_file():
-        _fail(p, f"no data file (named by [measurement] data in {exp.path.name}, default data.csv)")
+        _fail(p, f"no data file (named by [measurement] data in {rec.path.name}, default data.csv)")
     cols = read_csv(p)                  # its errors name the file
-    need = STAND_COLUMNS if exp.kind == "stand" else ROAD_COLUMNS
+    need = STAND_COLUMNS if rec.kind == "stand" else ROAD_COLUMNS
     missing = [c for c in need if c not in cols]
     if missing:
-        _fail(p, f"missing column(s) {', '.join(missing)}; a {exp.kind} record needs {', '.join(need)} "
+        _fail(p, f"missing column(s) {', '.join(missing)}; a {rec.kind} record needs {', '.join(need)} "
                  f"(has {', '.join(cols)})")
     n = len(cols["time_s"])
     if n < 16:
@@ -212,11 +362,11 @@ def _read_data(exp):
     step = float(np.median(dt))
     if np.abs(dt - step).max() > 0.01 * step:
         _fail(p, f"column time_s: not uniformly sampled (steps {dt.min():.6g} .. {dt.max():.6g} s)")
-    if exp.sample_rate is not None and abs(1.0 / step - exp.sample_rate) > 1e-3 * exp.sample_rate:
+    if rec.sample_rate is not None and abs(1.0 / step - rec.sample_rate) > 1e-3 * rec.sample_rate:
         _fail(p, f"column time_s: sampled at {1.0 / step:.6g} Hz, [measurement] sample_rate says "
-                 f"{exp.sample_rate:g} Hz")
-    if exp.kind == "stand" and t[-1] < exp.duration - 2 * step:
-        _fail(p, f"column time_s: ends at {t[-1]:.6g} s, the excitation lasts {exp.duration:.6g} s "
+                 f"{rec.sample_rate:g} Hz")
+    if rec.kind == "stand" and t[-1] < rec.duration - 2 * step:
+        _fail(p, f"column time_s: ends at {t[-1]:.6g} s, the excitation lasts {rec.duration:.6g} s "
                  f"(t_ramp + cycles / frequency)")
     return {c: cols[c] for c in need}
 
@@ -240,9 +390,24 @@ def nrmse(measured, model):
 
 # --- forward model -----------------------------------------------------------------------------------
 
+class Models:
+    """The StandModels of a session, one per record excitation and time grid, sharing their preloads (per
+    spring, baseline friction and clearance) and their run counts; ``get`` reuses a model's cached runs."""
+
+    def __init__(self):
+        self._models, self.preloads = {}, {}
+        self.stats = dict(preloads=0, stand_runs=0, requests=0, wall_s=0.0)
+
+    def get(self, rec, times):
+        key = model_key(rec, times)
+        if key not in self._models:
+            self._models[key] = StandModel(rec, times, self)
+        return self._models[key]
+
+
 class StandModel:
-    """Forward runs of one stand experiment on its time grid: baseline spring, friction and excitation with
-    a Variant's effects on. Preloads are cached per clearance (preloaded with the baseline's friction; the
+    """Forward runs of one stand record on its time grid: baseline spring, friction and excitation with a
+    Variant's effects on. Preloads are cached per clearance (preloaded with the baseline's friction; the
     stand run takes the Variant's), FE runs per (friction, clearance); the dashpot adds to a run.
 
     Every run covers the whole record: the clamp motion is resampled for the kernels on a grid set by its
@@ -250,27 +415,26 @@ class StandModel:
     force) follows such details, so runs of different lengths differ by ~0.5 % of the force range, while
     runs of one length differ smoothly with the parameters."""
 
-    def __init__(self, exp, times):
-        self.exp, self.cfg = exp, exp.cfg
+    def __init__(self, rec, times, pool=None):
+        self.rec, self.cfg = rec, rec.cfg
+        self.pool = pool if pool is not None else Models()
+        self.stats = self.pool.stats
         self.times = np.asarray(times, float)
         self.fs = 1.0 / float(np.median(np.diff(self.times)))
-        f = self.cfg["frequency"]
-        self.samples_per_cycle = max(50, math.ceil(self.fs / f))
-        self.key = model_key(exp, self.times)
-        self._pre, self._runs = {}, {}
-        self.stats = dict(preloads=0, stand_runs=0, requests=0, wall_s=0.0)
+        self.samples_per_cycle = max(50, math.ceil(self.fs / self.cfg["frequency"]))
+        self.key = model_key(rec, self.times)
+        self._runs = {}
 
     def preloaded(self, clearance):
-        from dataclasses import replace
-
         from .stages import preload
         c = round(float(clearance), 12)
-        if c not in self._pre:
+        key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), c)
+        if key not in self.pool.preloads:
             t0 = time.perf_counter()
-            self._pre[c] = preload(replace(self.cfg["spring"], clearance=c), friction=self.cfg["friction"])
+            self.pool.preloads[key] = preload(replace(self.cfg["spring"], clearance=c), friction=self.cfg["friction"])
             self.stats["preloads"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
-        return self._pre[c]
+        return self.pool.preloads[key]
 
     def _fe(self, friction, clearance):
         """(time, deflection, force, velocity) of an FE stand run, cached."""
@@ -281,19 +445,24 @@ class StandModel:
             t0 = time.perf_counter()
             c = self.cfg
             r = stand_test(pre, c["amplitude"], c["frequency"], c["cycles"], c["offset"], friction=friction,
-                           t_ramp=self.exp.t_ramp, samples_per_cycle=self.samples_per_cycle)
+                           t_ramp=self.rec.t_ramp, samples_per_cycle=self.samples_per_cycle)
             if r["status"] != "done":       # stopped by SIGINT / SIGTERM: a partial run must not enter the cache
                 interrupt.reraise()
             h = r["history"]
             t, d = h["time_s"], h["deflection_m"]
-            self._runs[key] = (t, d, h["force_N"], np.gradient(d, t))
+            F = work_averaged_force(t, d, h["force_N"], h["external_work_J"], self.reversals())
+            self._runs[key] = (t, d, F, np.gradient(d, t))
             self.stats["stand_runs"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
         return self._runs[key]
 
+    def reversals(self):
+        """Times of the clamp motion's reversals (stages.stand_motion: its low points and tops)."""
+        return self.rec.t_ramp + np.arange(2 * self.cfg["cycles"] + 1) / (2 * self.cfg["frequency"])
+
     def window(self, cycles):
         """Indices of the time grid up to the end of the first ``cycles`` cycles."""
-        end = self.exp.t_ramp + cycles / self.cfg["frequency"]
+        end = self.rec.t_ramp + cycles / self.cfg["frequency"]
         return np.where(self.times <= end + 1e-9)[0]
 
     def channels(self, variant, filtered=True):
@@ -303,20 +472,44 @@ class StandModel:
         t, d, F, v = self._fe(variant.friction, variant.clearance)
         ts = self.times[self.window(self.cfg["cycles"])]
         force = np.interp(ts, t, F) + fx.dashpot_force(variant.dashpot, np.interp(ts, t, v))
-        lp = self.exp.lowpass if filtered else None
+        lp = self.rec.lowpass if filtered else None
         return sensor(np.interp(ts, t, d), self.fs, lp), sensor(force, self.fs, lp)
 
-    def velocity(self, variant):
-        """The clamp velocity through the sensor filter (the dashpot force per unit c), as ``channels``."""
-        t, _, _, v = self._fe(variant.friction, variant.clearance)
-        return sensor(np.interp(self.times[self.window(self.cfg["cycles"])], t, v), self.fs, self.exp.lowpass)
+
+def work_averaged_force(t, d, F, W, reversals, small=0.05):
+    """The clamp force averaged over each sample interval, dW / dd (W the clamp's external work, integrated
+    every time step: the force weighted by the clamp velocity), at the intervals' mid-times, back on the
+    sample times t. Point samples alias the contact's stick-slip chatter (near 50 kHz, up to 15 % of the
+    range with mu_s > mu_k: stages.stand_test); the average does not. Where the quotient is ill-posed (an
+    interval with a reversal of the motion, or |dd| below ``small`` x its largest) it is interpolated from
+    its neighbours (held before the first and after the last well-posed one)."""
+    dd, dW, tm = np.diff(d), np.diff(W), 0.5 * (t[1:] + t[:-1])
+    straddle = np.zeros(len(dd), bool)
+    i = np.searchsorted(t, reversals)
+    straddle[np.clip(i[(i > 0) & (i < len(t))] - 1, 0, len(dd) - 1)] = True
+    ok = (np.abs(dd) > small * np.abs(dd).max()) & ~straddle
+    if ok.sum() < 2:
+        return F
+    return np.interp(t, tm[ok], dW[ok] / dd[ok])
 
 
-def model_key(exp, times):
-    """What a StandModel's runs depend on: a model may serve another experiment only if this matches."""
-    c = exp.cfg
+def model_key(rec, times):
+    """What a StandModel's runs depend on: a model may serve another record only if this matches."""
+    c = rec.cfg
     return (repr(c["spring"]), repr(c["friction"]), c["amplitude"], c["frequency"], c["cycles"], c["offset"],
-            exp.t_ramp, exp.lowpass, len(times), float(times[0]), float(times[-1]))
+            rec.t_ramp, rec.lowpass, len(times), float(times[0]), float(times[-1]))
+
+
+def design_record(rec, run):
+    """A record of ``rec``'s baseline for another stand run {amplitude, frequency, cycles, offset} (its ramp the
+    same share of a cycle), without data: what a design point or a synthetic record simulates."""
+    cfg = {**rec.cfg, **run}
+    return replace(rec, cfg=cfg, t_ramp=rec.t_ramp * rec.cfg["frequency"] / run["frequency"], data=None)
+
+
+def record_times(rec, fs):
+    """The sample times of a record of ``rec``'s excitation at ``fs``."""
+    return np.arange(0.0, rec.duration + 0.5 / fs, 1.0 / fs)
 
 
 # --- features ----------------------------------------------------------------------------------------
@@ -353,56 +546,15 @@ def features(t, d, F, frequency, t_end):
     return out
 
 
+
+
 # --- calibration -------------------------------------------------------------------------------------
+
+REFINE_ITERATIONS = 3    # regression Gauss-Newton iterations of the local refinement (``refine``)
+
 
 def _sse(r):
     return float(r @ r)
-
-
-def search_1d(residual, lo, hi, start, tol, max_new=6):
-    """Bounded 1-D least squares: the residual vectors at the evaluated points ``start`` {p: r} are
-    interpolated piecewise-linearly in p (extrapolated linearly at the ends); the surrogate's minimum on
-    [lo, hi] is evaluated next, until it falls within ``tol`` of an evaluated point. Returns (p, r, evals)."""
-    ev = dict(start)
-    grid = np.linspace(lo, hi, 2001)
-    for _ in range(max_new):
-        ps = np.array(sorted(ev))
-        R = np.array([ev[p] for p in ps])
-        i = np.clip(np.searchsorted(ps, grid) - 1, 0, len(ps) - 2)
-        w = (grid - ps[i]) / (ps[i + 1] - ps[i])
-        sur = R[i] + w[:, None] * (R[i + 1] - R[i])
-        x = float(grid[np.argmin(np.einsum("ij,ij->i", sur, sur))])
-        if np.abs(ps - x).min() <= tol:
-            break
-        ev[x] = residual(x)
-    best = min(ev, key=lambda p: _sse(ev[p]))
-    return best, ev[best], ev
-
-
-def gauss_newton(residual, x0, r0, lo, hi, steps, iterations=2):
-    """Bounded Gauss-Newton with Levenberg damping: forward-difference Jacobian (steps away from a bound),
-    the damped step from scipy's lsq_linear within the bounds; a worse point raises the damping. Returns
-    (x, r) of the best point evaluated."""
-    x, r = np.asarray(x0, float), r0
-    lam = 1e-3
-    for _ in range(iterations):
-        J = np.empty((len(r), len(x)))
-        for k in range(len(x)):
-            h = steps[k] if x[k] + steps[k] <= hi[k] else -steps[k]
-            xk = x.copy()
-            xk[k] += h
-            J[:, k] = (residual(xk) - r) / h
-        D = np.sqrt(np.maximum((J * J).sum(axis=0), 1e-30))
-        A = np.vstack([J, np.sqrt(lam) * np.diag(D)])
-        b = np.concatenate([-r, np.zeros(len(x))])
-        dx = lsq_linear(A, b, bounds=(np.asarray(lo) - x, np.asarray(hi) - x)).x
-        xn = np.clip(x + dx, lo, hi)
-        rn = residual(xn)
-        if _sse(rn) < _sse(r):
-            x, r, lam = xn, rn, lam / 10
-        else:
-            lam *= 100
-    return x, r
 
 
 def bic(sse, n, n_eff, k):
@@ -417,135 +569,399 @@ def effective_samples(r):
     return len(r) * (1 - rho) / (1 + rho), rho
 
 
-class _Calibration:
-    """Residuals of the calibration window for the candidates of one experiment."""
+def variant_of(base, effects):
+    """The baseline Variant with the effects {name: {param: value}} switched on, in order."""
+    v = base
+    for name, values in effects.items():
+        v = fx.apply(name, values, v)
+    return v
 
-    def __init__(self, exp, model):
-        self.exp, self.model = exp, model
-        self.n_cal = exp.cfg["cycles"] - exp.holdout_cycles
-        self.idx = model.window(self.n_cal)
-        self.F = exp.data["force_N"][self.idx]
 
-    def residual(self, variant):
-        return self.F - self.model.channels(variant)[1][self.idx]
+class Problem:
+    """Residuals of the calibration windows of an experiment's records, each divided by its measured force
+    range, one after the other (so every record weighs by its samples, not by its force level)."""
 
-    def calibrate(self, name, bounds, results):
-        """Best parameters of effect ``name`` within bounds: (values, residual)."""
-        base = self.exp.base
-        params = fx.effect(name).params
-        lo = np.array([bounds[p.name][0] for p in params])
-        hi = np.array([bounds[p.name][1] for p in params])
-        b0 = fx.baseline_values(name, base)
-        r_base = self.residual(base)
-        if name == "viscous_damping":           # linear in c: closed-form least squares
-            g = self.model.velocity(base)[self.idx]
-            c = float(np.clip(b0["c"] + (r_base @ g) / (g @ g), lo[0], hi[0]))
-            values = {"c": c}
-            return values, self.residual(fx.apply(name, values, base))
-        if len(params) == 1:
-            p = params[0]
+    def __init__(self, exp, models):
+        self.exp, self.parts = exp, []
+        for rec in exp.records:
+            m = models.get(rec, rec.data["time_s"])
+            idx = m.window(rec.cfg["cycles"] - exp.holdout_cycles)
+            F = rec.data["force_N"][idx]
+            self.parts.append((rec, m, idx, F, float(np.ptp(F))))
+        self.n = sum(len(p[2]) for p in self.parts)
 
-            def res(x):
-                return self.residual(fx.apply(name, {p.name: x}, base))
+    def residual(self, variant, holdout=False):
+        """(measured - model) / range over the calibration windows (``holdout``: over the held-out cycles)."""
+        out = []
+        for rec, m, idx, F, scale in self.parts:
+            Fm = m.channels(variant)[1]
+            if holdout:
+                sel = np.arange(idx[-1] + 1, len(Fm))
+                out.append((rec.data["force_N"][sel] - Fm[sel]) / scale)
+            else:
+                out.append((F - Fm[idx]) / scale)
+        return np.concatenate(out)
 
-            probes = np.linspace(lo[0], hi[0], 5)[1:] if fx.effect(name).geometry else [lo[0] + 0.3 * (hi[0] - lo[0])]
-            # the effect at its baseline value: the baseline run itself unless the baseline friction has
-            # mu_s != mu_k (then interleaf_friction at mu = mu_k is another run)
-            start = {b0[p.name]: res(b0[p.name]), **{float(x): res(float(x)) for x in probes
-                                                     if abs(x - b0[p.name]) > 1e-12}}
-            x, r, _ = search_1d(res, lo[0], hi[0], start, tol=2e-3 * (hi[0] - lo[0]))
-            return {p.name: x}, r
-        # static / kinetic friction: from the constant-mu optimum (nested: mu_s = mu_k), gamma from the base
-        if "interleaf_friction" in results:
-            mu = results["interleaf_friction"]["parameters"]["mu"]
+
+def gap(r):
+    """The pooled NRMSE of a scaled residual."""
+    return float(np.sqrt(np.mean(r * r)))
+
+
+def calibrate(prob, names, bounds, start=None):
+    """Best parameters of the effects ``names`` (switched on together) within their bounds: a scrambled Sobol
+    design over the bounds of the new effect's parameters (``design_points``, seed 0; those of the effects
+    taken before at ``start``, their optimum), the baseline and ``start``, then ``refine`` from the best of
+    them (boxes of 1/8 of the bounds for the new parameters, about the design's spacing, 5 % for the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys, free, lo, hi,
+    k, evaluations)."""
+    base = prob.exp.base
+    keys = [(n, p) for n in names for p in fx.effect(n).params]
+    lo = np.array([bounds[n][p.name][0] for n, p in keys])
+    hi = np.array([bounds[n][p.name][1] for n, p in keys])
+    free = lo < hi
+    b0 = np.clip([fx.baseline_values(n, base)[p.name] for n, p in keys], lo, hi)
+    x_start, known = b0.copy(), np.zeros(len(keys), bool)
+    for i, (n, p) in enumerate(keys):
+        given = fx.start_values(n, start or {})
+        if p.name in given:
+            x_start[i], known[i] = np.clip(given[p.name], lo[i], hi[i]), True
+    cache = {}
+
+    def values(xf):
+        x = lo.copy()
+        x[free] = xf
+        out = {n: {} for n in names}
+        for (n, p), v in zip(keys, x):
+            out[n][p.name] = float(v)
+        return out
+
+    def res(xf):
+        key = tuple(np.round(xf, 12))
+        if key not in cache:
+            cache[key] = prob.residual(variant_of(base, values(xf)))
+        return cache[key]
+
+    d = int(free.sum())
+    fit = dict(names=list(names), keys=keys, free=free, lo=lo, hi=hi, k=d)
+    if d == 0:
+        r = res(np.empty(0))
+        return dict(fit, values=values(np.empty(0)), residual=r, jac=np.empty((len(r), 0)), evaluations=1)
+    lo_f, hi_f, new = lo[free], hi[free], ~known[free]
+    starts = [b0[free], x_start[free]]
+    if new.any():                  # the design spans the new parameters, those taken before at their optimum
+        sobol = qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum())))
+        for u in sobol:
+            x = x_start[free].copy()
+            x[new] = lo_f[new] + u * (hi_f[new] - lo_f[new])
+            starts.append(x)
+    x0 = min(starts, key=lambda x: _sse(res(x)))
+    x, J = refine(res, x0, lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
+    return dict(fit, values=values(x), residual=res(x), jac=J, evaluations=len(cache))
+
+
+def design_points(d):
+    """Points of the start design for d new parameters: 4, or 2^ceil(log2(2 d)) (a balanced Sobol size)."""
+    return max(4, 2 ** math.ceil(math.log2(2 * d)))
+
+
+def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
+    """Bounded Gauss-Newton on a regression Jacobian: each iteration runs 2 d + 1 points of a Sobol design in
+    a box about the best point (half-widths ``half``, halved every iteration), fits the
+    residual vector linearly in the parameters over them (numpy lstsq: the fit averages the forward model's
+    roughness, which a finite-difference step would follow) and takes the bounded linear least-squares step
+    (scipy.optimize.lsq_linear). Returns (best point evaluated, the last regression Jacobian)."""
+    d = len(x0)
+    x, half = np.asarray(x0, float), np.asarray(half, float)
+    J = None
+    for it in range(iterations):
+        u = qmc.Sobol(d, scramble=True, seed=it + 1).random(2 ** math.ceil(math.log2(2 * d + 1)))[: 2 * d + 1]
+        P = np.vstack([x, np.clip(x + (2 * u - 1) * half, lo, hi)])
+        R = np.array([res(p) for p in P])
+        A = np.column_stack([np.ones(len(P)), P - x])
+        coef = np.linalg.lstsq(A, R, rcond=None)[0]
+        J = coef[1:].T
+        step = lsq_linear(J, -coef[0], bounds=(lo - x, hi - x)).x
+        cand = np.clip(x + step, lo, hi)
+        x = min([cand, *P], key=lambda p: _sse(res(p)))
+        half = 0.5 * half
+    return x, J
+
+
+def intervals(fit, n_eff):
+    """95 % intervals {param: (lo, hi)} of the free parameters from the Jacobian J of the scaled residual r:
+    covariance s^2 (J^T J)^-1 n / n_eff with s^2 = SSE / (n - k) (a correlated residual's samples are not
+    independent), t quantile with n_eff - k degrees of freedom (Seber & Wild 2003, 5.1), clipped to the bounds;
+    a parameter the record does not inform (its interval wider than half its bounds) is 'not identified'.
+    Fixed parameters: (v, v)."""
+    J, r = fit["jac"], fit["residual"]
+    n, k = J.shape
+    half = np.full(k, np.inf)
+    if k:
+        cols = np.sqrt((J * J).sum(axis=0))
+        ok = cols > 1e-12 * max(cols.max(), 1e-300)
+        if ok.any():
+            Js = J[:, ok] / cols[ok]                           # columns scaled: the conditioning of J^T J
+            w, V = np.linalg.eigh(Js.T @ Js)
+            keep = w > 1e-10 * w.max()
+            cov = (V[:, keep] / w[keep]) @ V[:, keep].T        # a direction without information: no bound
+            var = np.diag(cov) / cols[ok] ** 2
+            var[np.abs(V[:, ~keep]).max(axis=1, initial=0.0) > 1e-3] = np.inf
+            s2 = _sse(r) / max(n - k, 1) * n / n_eff
+            half[ok] = stats.t.ppf(0.975, max(n_eff - k, 1.0)) * np.sqrt(s2 * var)
+    out, identified, j = {}, {}, 0
+    for i, (name, p) in enumerate(fit["keys"]):
+        v = fit["values"][name][p.name]
+        lo, hi = fit["lo"][i], fit["hi"][i]
+        if fit["free"][i]:
+            h = half[j]
+            j += 1
+            out[p.name] = (float(max(lo, v - h)), float(min(hi, v + h)))
+            identified[p.name] = bool(2 * h < 0.5 * (hi - lo))
         else:
-            mu = self.calibrate("interleaf_friction", fx.default_bounds("interleaf_friction", self.exp.cfg["spring"]),
-                                results)[0]["mu"]
-        names = [p.name for p in params]
-        x0 = np.clip([mu, mu, fx.start_gamma(base)], lo, hi)
-
-        def res(x):
-            return self.residual(fx.apply(name, dict(zip(names, x)), base))
-
-        x, r = gauss_newton(res, x0, res(x0), lo, hi, [p.step for p in params])
-        return dict(zip(names, map(float, x))), r
+            out[p.name], identified[p.name] = (v, v), True
+    return out, identified
 
 
-def diagnose(measured, out=None, model=None, progress=print):
-    """The diagnosis of a measured folder; writes report.json, report.md, comparison.csv and figures into
-    ``out`` if given. ``model``: a StandModel of the same baseline and excitation to reuse (its cached runs).
-    Returns the report dict."""
+# --- noise floor -------------------------------------------------------------------------------------
+
+def noise_floor(prob):
+    """The measurement noise in the gap's units, from the records alone: with repeated records of one
+    excitation, the spread of their force about their mean (an unbiased variance, n (m - 1) degrees of
+    freedom per group of m); without, the residual of each record about a periodic fit of its cycles after
+    the first reversal (Fourier series to below Nyquist): the response's own non-periodic content (contact
+    ringing) is in it, so it is an upper bound. Records are scaled by their ranges as in the gap. Returns
+    dict(nrmse, method, dof, dof_eff, rho) or None (too few samples)."""
+    groups = {}
+    for rec, m, idx, F, scale in prob.parts:
+        groups.setdefault(id(m), []).append((rec, m, scale))
+    ss, dof, lag, var = 0.0, 0, 0.0, 0.0
+    repeats = [g for g in groups.values() if len(g) > 1]
+    method = "repeats" if repeats else "cycles"
+    for g in (repeats or [[x] for grp in groups.values() for x in grp]):
+        rec, m, _ = g[0]
+        t = rec.data["time_s"]
+        if repeats:
+            sel = t >= rec.t_ramp
+            X = np.array([r.data["force_N"][sel] for r, _, _ in g]) / np.mean([s for *_, s in g])   # one scale
+            dev = X - X.mean(axis=0)
+            ss += float((dev * dev).sum())
+            dof += dev.shape[1] * (len(g) - 1)
+        else:
+            f = rec.cfg["frequency"]
+            sel = t >= rec.t_ramp + 0.5 / f
+            w = 2 * np.pi * f * (t[sel] - rec.t_ramp)
+            harmonics = max(1, int(m.fs / f) // 2 - 1)
+            A = np.column_stack([np.ones_like(w)] + [g_(k * w) for k in range(1, harmonics + 1) for g_ in (np.sin, np.cos)])
+            y = rec.data["force_N"][sel] / g[0][2]
+            dev = np.atleast_2d(y - A @ np.linalg.lstsq(A, y, rcond=None)[0])
+            ss += float((dev * dev).sum())
+            dof += dev.shape[1] - A.shape[1]
+        lag += float(sum(d[1:] @ d[:-1] for d in dev))
+        var += float(sum(d @ d for d in dev))
+    if dof < 10:
+        return None
+    rho = float(np.clip(lag / var, 0.0, 0.98))
+    return dict(nrmse=math.sqrt(ss / dof), method=method, dof=dof, dof_eff=dof * (1 - rho) / (1 + rho), rho=rho)
+
+
+def misfit(r, n_eff, floor):
+    """The misfit left above the noise floor: gap / floor and whether it is significant (F test of gap^2 /
+    floor^2 with (n_eff, the floor's effective degrees of freedom), level SIGNIFICANCE)."""
+    if floor is None:
+        return dict(gap=gap(r), ratio=None, significant=None, critical_ratio=None)
+    ratio = gap(r) / floor["nrmse"]
+    crit = math.sqrt(stats.f.ppf(1 - SIGNIFICANCE, n_eff, floor["dof_eff"]))
+    return dict(gap=gap(r), ratio=ratio, significant=bool(ratio > crit), critical_ratio=crit)
+
+
+# --- forward selection -------------------------------------------------------------------------------
+
+def _with(names, name):
+    """The effect set ``names`` with ``name`` added (a friction law replaces the other one)."""
+    drop = set(fx.FRICTION_LAWS) if name in fx.FRICTION_LAWS else set()
+    return [n for n in names if n not in drop] + [name]
+
+
+def forward_selection(prob, exp, floor, progress):
+    """Effects added one at a time: every remaining candidate calibrated jointly with those taken, the best
+    (BIC) taken if it beats the current model by ``evidence``, until none does or the misfit is no longer
+    significant above the noise floor. Returns (taken fit or None, steps)."""
+    current, r_cur, steps = None, prob.residual(exp.base), []
+    remaining = list(exp.candidates)
+    while remaining:
+        taken = current["names"] if current else []
+        trials = []
+        for name in remaining:
+            names = _with(taken, name)
+            progress(f"diagnose: step {len(steps) + 1}: calibrating {' + '.join(names)} ...")
+            trial = calibrate(prob, names, exp.bounds, start=current["values"] if current else None)
+            trial["added"] = name
+            trials.append(trial)
+        if floor and floor["method"] == "repeats":     # the noise's own correlation (a misfit's is larger)
+            rho = floor["rho"]
+            n_eff = prob.n * (1 - rho) / (1 + rho)
+        else:
+            n_eff, rho = effective_samples(min([r_cur] + [t["residual"] for t in trials], key=_sse))
+        score_cur = bic(_sse(r_cur), prob.n, n_eff, current["k"] if current else 0)
+        for t in trials:
+            t["score"] = bic(_sse(t["residual"]), prob.n, n_eff, t["k"])
+        trials.sort(key=lambda t: t["score"])
+        best = trials[0]
+        step = dict(trials=trials, score_before=score_cur, n_eff=n_eff, rho=rho, gap_before=gap(r_cur),
+                    taken=score_cur - best["score"] > exp.evidence)
+        steps.append(step)
+        if not step["taken"]:
+            step["stop"] = f"no candidate beats the model by {exp.evidence:g} BIC"
+            break
+        current, r_cur = best, best["residual"]
+        remaining = [n for n in remaining if n != best["added"] and
+                     not (best["added"] == "static_kinetic_friction" and n == "interleaf_friction")]
+        step["misfit"] = misfit(r_cur, n_eff, floor)
+        if step["misfit"]["significant"] is False:
+            step["stop"] = "the misfit is within the noise floor"
+            break
+    return current, steps
+
+
+# --- experiment design -------------------------------------------------------------------------------
+
+def design(exp, models, floor, fits):
+    """The stand runs of [diagnose.design], each predicted by the two calibrated models ``fits``: RMS of the
+    force difference / the noise floor (the floor as a share of the predicted force range, as measured) and
+    the evidence it would give, sum((F_a - F_b)^2) / sigma^2 (1 - rho) / (1 + rho) with the floor's noise
+    correlation; best first."""
+    rec0 = exp.records[0]
+    fs = 1.0 / float(np.median(np.diff(rec0.data["time_s"])))
+    va, vb = (variant_of(exp.base, f["values"]) for f in fits)
+    rows = []
+    for run in exp.design:
+        rec = design_record(rec0, run)
+        m = models.get(rec, record_times(rec, fs))
+        Fa, Fb = m.channels(va)[1], m.channels(vb)[1]
+        sel = m.times[: len(Fa)] >= rec.t_ramp
+        sigma = floor["nrmse"] * float(np.ptp(Fa[sel]))
+        diff = (Fa - Fb)[sel]
+        rows.append(dict(run, rms_difference_over_noise=float(np.sqrt(np.mean(diff ** 2))) / sigma,
+                         expected_evidence=float(diff @ diff) / sigma ** 2 * (1 - floor["rho"]) / (1 + floor["rho"])))
+    return sorted(rows, key=lambda r: -r["expected_evidence"])
+
+
+# --- the diagnosis -----------------------------------------------------------------------------------
+
+def _candidate(t):
+    """A calibrated trial as the report lists it."""
+    return dict(effect=" + ".join(t["names"]), added=t["added"], parameters=_flat(t["values"]),
+                gap_after=gap(t["residual"]), score=t["score"], k=t["k"])
+
+
+def _flat(values):
+    return {p: v for vals in values.values() for p, v in vals.items()}
+
+
+def diagnose(measured, out=None, models=None, progress=print):
+    """The diagnosis of a measured folder (one record or an experiment of several); writes report.json,
+    report.md, comparison.csv and figures into ``out`` if given. ``models``: a Models pool to reuse (its
+    cached runs). Returns the report dict."""
     exp = measured if isinstance(measured, Experiment) else load_experiment(measured)
     if exp.kind == "road":
         raise ValueError(f"{exp.path}: {road_message()}")
     t0 = time.perf_counter()
-    times = exp.data["time_s"]
-    if model is None:
-        model = StandModel(exp, times)
-    elif model.key != model_key(exp, times):
-        raise ValueError(f"{exp.path}: the StandModel given was built for another baseline or excitation")
-    stats0 = dict(model.stats)
-    cal = _Calibration(exp, model)
-    n = len(cal.idx)
-    r_base = cal.residual(exp.base)
-    gap_before = nrmse(cal.F, cal.F - r_base)
-    results = {}
-    for name in exp.candidates:
-        progress(f"diagnose: calibrating {name} ...")
-        values, r = cal.calibrate(name, exp.bounds[name], results)
-        results[name] = dict(effect=name, parameters=values, gap_after=nrmse(cal.F, cal.F - r), sse=_sse(r),
-                             k=len(fx.effect(name).params), residual=r)
-    best_r = min([r_base] + [c["residual"] for c in results.values()], key=_sse)
-    n_eff, rho = effective_samples(best_r)
-    score_base = bic(_sse(r_base), n, n_eff, 0)
-    for c in results.values():
-        c["score"] = bic(c["sse"], n, n_eff, c["k"])
-    ranked = sorted(results.values(), key=lambda c: c["score"])
-    win = ranked[0] if ranked and score_base - ranked[0]["score"] > exp.evidence else None
-    # held-out cycles: the same runs after the calibration window
-    idx_all = model.window(exp.cfg["cycles"])
-    hold = idx_all[idx_all > cal.idx[-1]]
-    d_base, F_base = model.channels(exp.base)
-    corrected = fx.apply(win["effect"], win["parameters"], exp.base) if win else exp.base
-    d_corr, F_corr = model.channels(corrected)
-    Fm = exp.data["force_N"][idx_all]
-    hsel = np.isin(idx_all, hold)
-    gap_hold_before = nrmse(Fm[hsel], F_base[hsel])
-    gap_hold_after = nrmse(Fm[hsel], F_corr[hsel])
-    noise = math.sqrt(_sse(best_r) / n) / float(np.ptp(cal.F))
-    t_cal = exp.t_ramp + cal.n_cal / exp.cfg["frequency"]
-    tm, dm = times[idx_all], exp.data["displacement_m"][idx_all]
-    f = exp.cfg["frequency"]
-    feats = dict(measured=features(tm, dm, Fm, f, t_cal), baseline=features(tm, d_base, F_base, f, t_cal),
-                 corrected=features(tm, d_corr, F_corr, f, t_cal))
-    runs = {k: model.stats[k] - stats0[k] for k in model.stats}
+    models = models if models is not None else Models()
+    stats0 = dict(models.stats)
+    prob = Problem(exp, models)
+    r_base = prob.residual(exp.base)
+    floor = noise_floor(prob)
+    fit, steps = forward_selection(prob, exp, floor, progress)
+    first = steps[0]
+    n_eff = steps[-1]["n_eff"]
+    r_fit = fit["residual"] if fit else r_base
+    effects, params, ints, ident = [], {}, {}, {}
+    if fit:
+        ints, ident = intervals(fit, n_eff)
+        params = _flat(fit["values"])
+        for step in steps:
+            if step["taken"]:
+                t = step["trials"][0]
+                effects.append(dict(effect=t["added"], gap_before=step["gap_before"], gap_after=gap(t["residual"]),
+                                    closed=1 - gap(t["residual"]) / step["gap_before"],
+                                    score_gain=step["score_before"] - t["score"]))
+    left = misfit(r_fit, n_eff, floor)
+    # the record cannot separate the best two of the step that took the last effect
+    decisive = [s for s in steps if s["taken"]]
+    indistinct = None
+    if decisive and len(decisive[-1]["trials"]) > 1:
+        a, b = decisive[-1]["trials"][:2]
+        if b["score"] - a["score"] < exp.evidence:
+            indistinct = dict(effects=[_candidate(a)["effect"], _candidate(b)["effect"]],
+                              score_difference=b["score"] - a["score"])
+            if exp.design and floor:
+                progress("diagnose: predicting the design runs ...")
+                indistinct["design"] = design(exp, models, floor, (a, b))
+                indistinct["proposal"] = indistinct["design"][0]
+    variant = variant_of(exp.base, fit["values"]) if fit else exp.base
+    gap_hold_before = gap(prob.residual(exp.base, holdout=True))
+    gap_hold_after = gap(prob.residual(variant, holdout=True))
+    rec, m = prob.parts[0][:2]
+    t_cal = rec.t_ramp + (rec.cfg["cycles"] - exp.holdout_cycles) / rec.cfg["frequency"]
+    comparison = _comparison(prob, exp.base, variant)
+    c0 = comparison["record"] == 0
+    tm, dm, Fm = comparison["time_s"][c0], comparison["displacement_m"][c0], comparison["force_measured_N"][c0]
+    f = rec.cfg["frequency"]
+    feats = dict(measured=features(tm, dm, Fm, f, t_cal),
+                 baseline=features(tm, *m.channels(exp.base), f, t_cal),
+                 corrected=features(tm, *m.channels(variant), f, t_cal))
+    runs = {k: models.stats[k] - stats0[k] for k in models.stats}
+    names = [e["effect"] for e in effects]
     report = dict(
         experiment=str(exp.path), kind=exp.kind, spring=exp.cfg["spring"].name, baseline_friction=repr(exp.cfg["friction"]),
-        effect=win["effect"] if win else "none", parameters=dict(win["parameters"]) if win else {},
-        gap_before=gap_before, gap_after=win["gap_after"] if win else gap_before,
-        gap_holdout_before=gap_hold_before, gap_holdout_after=gap_hold_after, metric=METRIC,
-        candidates=[dict(effect=c["effect"], parameters=c["parameters"], gap_after=c["gap_after"], score=c["score"],
-                         k=c["k"]) for c in ranked],
-        score_baseline=score_base, score="BIC = n_eff ln(SSE / n) + k ln(n_eff), lower is better",
-        evidence=exp.evidence, n=n, n_eff=n_eff, residual_rho=rho, noise_nrmse=noise,
-        windows=dict(calibration_s=[float(times[0]), t_cal], holdout_s=[t_cal, float(times[idx_all[-1]])],
-                     calibration_cycles=cal.n_cal, holdout_cycles=exp.holdout_cycles),
+        records=[dict(path=str(r.path), **r.excitation()) for r in exp.records],
+        effect=" + ".join(names) or "none", effects=effects, parameters=params,
+        intervals={k: list(v) for k, v in ints.items()}, identified=ident,
+        gap_before=gap(r_base), gap_after=gap(r_fit), gap_holdout_before=gap_hold_before,
+        gap_holdout_after=gap_hold_after, metric=METRIC, noise_floor=floor, misfit=left,
+        missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
+                 f"noise floor (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
+        indistinct=indistinct,
+        candidates=[_candidate(t) for t in first["trials"]], score_baseline=first["score_before"],
+        steps=[dict(gap_before=s["gap_before"], score_before=s["score_before"], n_eff=s["n_eff"], taken=s["taken"],
+                    misfit=s.get("misfit"), stop=s.get("stop"), candidates=[_candidate(t) for t in s["trials"]])
+               for s in steps],
+        score="BIC = n_eff ln(SSE / n) + k ln(n_eff), lower is better", evidence=exp.evidence, n=prob.n,
+        n_eff=n_eff, residual_rho=steps[-1]["rho"],
+        windows=dict(calibration_s=[float(rec.data["time_s"][0]), t_cal], calibration_cycles=rec.cfg["cycles"] -
+                     exp.holdout_cycles, holdout_cycles=exp.holdout_cycles),
         features=feats, forward_runs=dict(stand_runs=runs["stand_runs"], preloads=runs["preloads"],
                                           requests=runs["requests"], simulation_wall_s=runs["wall_s"]),
         wall_s=time.perf_counter() - t0)
     if out is not None:
-        write_report(report, out, dict(time_s=tm, displacement_m=dm, force_measured_N=Fm, force_baseline_N=F_base,
-                                       force_corrected_N=F_corr, holdout=hsel.astype(float)))
+        write_report(report, out, comparison)
     return report
 
 
+def _comparison(prob, base, variant):
+    """Measured vs baseline vs corrected force of every record, one after the other (record = its index)."""
+    cols = {k: [] for k in ("record", "time_s", "displacement_m", "force_measured_N", "force_baseline_N",
+                            "force_corrected_N", "holdout")}
+    for i, (rec, m, idx, F, scale) in enumerate(prob.parts):
+        Fb, Fc = m.channels(base)[1], m.channels(variant)[1]
+        n = len(Fb)
+        cols["record"].append(np.full(n, float(i)))
+        cols["time_s"].append(rec.data["time_s"][:n])
+        cols["displacement_m"].append(rec.data["displacement_m"][:n])
+        cols["force_measured_N"].append(rec.data["force_N"][:n])
+        cols["force_baseline_N"].append(Fb)
+        cols["force_corrected_N"].append(Fc)
+        cols["holdout"].append((np.arange(n) > idx[-1]).astype(float))
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
 def write_report(report, out, comparison):
-    """report.json, comparison.csv, candidates.csv, report.md and the figures (taichi_leaf.viz.diagnosis, from the files)."""
+    """report.json, comparison.csv, report.md and the figures (taichi_leaf.viz.diagnosis, from the files)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "report.json", report)
     write_csv(out / "comparison.csv", comparison, header_comment="diagnosis: measured vs baseline vs corrected; "
-              "holdout = 1 on the held-out cycles")
+              "record = index in report.json records; holdout = 1 on the held-out cycles")
     try:
         from .viz.diagnosis import figures
         figs = figures(out)
@@ -556,24 +972,64 @@ def write_report(report, out, comparison):
     return out
 
 
+def _params(values, intervals=None):
+    return ", ".join(f"{k} = {v:.4g}" + (f" [{intervals[k][0]:.4g}, {intervals[k][1]:.4g}]" if intervals else "")
+                     for k, v in values.items()) or "-"
+
+
 def report_markdown(r, figures=()):
-    """The report as Markdown: the answer, the gaps, the candidate ranking, the signature features."""
-    fmt = ", ".join(f"{k} = {v:.4g}" for k, v in r["parameters"].items()) or "-"
+    """The report as Markdown: the answer with intervals, the gaps, the noise floor, the steps, the features."""
+    fl = r["noise_floor"]
     lines = [f"# Diagnosis of {r['experiment']}", "",
-             f"**Missing effect: `{r['effect']}`** ({fmt})", "",
-             f"Metric: {r['metric']}.", "",
-             "| | calibration window | held-out window |", "|---|---|---|",
-             f"| baseline | {r['gap_before']:.4f} | {r['gap_holdout_before']:.4f} |",
-             f"| corrected | {r['gap_after']:.4f} | {r['gap_holdout_after']:.4f} |", "",
-             (f"Noise level (RMS of the best residual / force range): {r['noise_nrmse']:.4f}; residual lag-1 "
-              f"autocorrelation {r['residual_rho']:.3f}, n = {r['n']}, n_eff = {r['n_eff']:.1f}. "
-              f"An effect must beat the baseline's BIC ({r['score_baseline']:.2f}) by {r['evidence']:g}."), "",
-             "| rank | effect | parameters | gap after | BIC |", "|---|---|---|---|---|"]
-    for i, c in enumerate(r["candidates"], 1):
-        p = ", ".join(f"{k} = {v:.4g}" for k, v in c["parameters"].items())
-        lines.append(f"| {i} | {c['effect']} | {p} | {c['gap_after']:.4f} | {c['score']:.2f} |")
+             f"**Missing effect: `{r['effect']}`** ({_params(r['parameters'], r['intervals'])}; 95 % intervals)", ""]
+    lost = [k for k, v in r["identified"].items() if not v]
+    if lost:
+        lines += [f"Not identified by this record (interval wider than half the bounds): {', '.join(lost)}.", ""]
+    if r["missing"]:
+        lines += [f"**{r['missing'][0].upper() + r['missing'][1:]}.**", ""]
+    ind = r["indistinct"]
+    if ind:
+        lines += [f"**This record cannot separate `{ind['effects'][0]}` and `{ind['effects'][1]}`** (BIC "
+                  f"{ind['score_difference']:.1f} apart, evidence needs {r['evidence']:g})."]
+        if "proposal" in ind:
+            p = ind["proposal"]
+            lines += [f"Run next: amplitude {p['amplitude'] * 1e3:g} mm, {p['frequency']:g} Hz, {p['cycles']} cycles "
+                      f"(offset {p['offset'] * 1e3:g} mm): predicted difference {p['rms_difference_over_noise']:.1f} x "
+                      f"the noise, evidence ~{p['expected_evidence']:.0f}.", "",
+                      "| amplitude mm | frequency Hz | cycles | RMS difference / noise | evidence |", "|---|---|---|---|---|"]
+            lines += [f"| {d['amplitude'] * 1e3:g} | {d['frequency']:g} | {d['cycles']} | "
+                      f"{d['rms_difference_over_noise']:.2f} | {d['expected_evidence']:.1f} |" for d in ind["design"]]
+        else:
+            lines += ["Give [diagnose.design] amplitudes, frequencies, cycles (the runs you can make) for the run "
+                      "that tells them apart."]
+        lines += [""]
+    lines += [f"Metric: {r['metric']}.", "",
+              "| | calibration window | held-out window |", "|---|---|---|",
+              f"| baseline | {r['gap_before']:.4f} | {r['gap_holdout_before']:.4f} |",
+              f"| corrected | {r['gap_after']:.4f} | {r['gap_holdout_after']:.4f} |", ""]
+    if fl:
+        mf = r["misfit"]
+        lines += [(f"Noise floor {fl['nrmse']:.4f} ({fl['method']}: "
+                   + ("spread of repeated records" if fl["method"] == "repeats" else
+                      "cycle-to-cycle spread, an upper bound: it holds the response's non-periodic content")
+                   + f", {fl['dof']} degrees of freedom, {fl['dof_eff']:.0f} effective); misfit left "
+                   f"{mf['ratio']:.2f} x the floor ({'significant' if mf['significant'] else 'not significant'}, "
+                   f"critical {mf['critical_ratio']:.2f} x at 1 %)."), ""]
+    lines += [f"n = {r['n']}, n_eff = {r['n_eff']:.1f}; an effect must beat the model's BIC by {r['evidence']:g}.", ""]
+    if r["effects"]:
+        lines += ["| order | effect | gap before | gap after | closed | BIC gain |", "|---|---|---|---|---|---|"]
+        lines += [f"| {i} | {e['effect']} | {e['gap_before']:.4f} | {e['gap_after']:.4f} | {100 * e['closed']:.0f} % | "
+                  f"{e['score_gain']:.1f} |" for i, e in enumerate(r["effects"], 1)]
+        lines += [""]
+    for i, s in enumerate(r["steps"], 1):
+        lines += [f"Step {i} (model BIC {s['score_before']:.2f}, gap {s['gap_before']:.4f})"
+                  + (f": stop, {s['stop']}" if s["stop"] else "") + ":", "",
+                  "| rank | effects | parameters | gap after | BIC |", "|---|---|---|---|---|"]
+        lines += [f"| {j} | {c['effect']} | {_params(c['parameters'])} | {c['gap_after']:.4f} | {c['score']:.2f} |"
+                  for j, c in enumerate(s["candidates"], 1)]
+        lines += [""]
     f = r["features"]
-    lines += ["", "| feature (last calibration cycle) | measured | baseline | corrected |", "|---|---|---|---|"]
+    lines += ["| feature (first record, last calibration cycle) | measured | baseline | corrected |", "|---|---|---|---|"]
     lines += [f"| {k} | {f['measured'][k]:.4g} | {f['baseline'][k]:.4g} | {f['corrected'][k]:.4g} |"
               for k in f["measured"]]
     fr = r["forward_runs"]
@@ -620,50 +1076,83 @@ def _toml(tables):
     return "\n".join(out)
 
 
-def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_rate=None, seed=0, model=None):
+def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_rate=None, seed=0, models=None,
+               runs=None, repeats=1):
     """Twin-experiment data: the run file's model with ``effects`` {name: {param: value}} on (applied in
     order; none: the baseline), white noise of std ``noise`` x the channel's range, then the sensor
-    low-pass; writes out/experiment.toml (the run file's baseline, the [measurement] table), out/data.csv
-    and out/truth.json (what was hidden; never read by diagnose). Returns (out, StandModel)."""
-    exp = load_experiment(run_file, read_data=False)
-    if exp.kind != "stand":
-        raise ValueError(f"{exp.path}: synthetic data for kind {exp.kind!r}: {road_message()}")
+    low-pass. One record (out/experiment.toml: the run file's baseline, the [measurement] table, out/data.csv),
+    or with ``runs`` [{amplitude, frequency, cycles, offset}] (default: the run file's [stand]) and ``repeats``
+    per run an experiment of records out/rI_J/ (run I, repeat J, seeds seed, seed + 1, ...) listed by
+    out/experiment.toml. out/truth.json says what was hidden (never read by diagnose), with the noise in
+    the gap's units (noise_nrmse: RMS of the low-passed noise / range of the recorded force, pooled).
+    Returns (out, Models)."""
+    rec = load_record(run_file, read_data=False)
+    if rec.kind != "stand":
+        raise ValueError(f"{rec.path}: synthetic data for kind {rec.kind!r}: {road_message()}")
     if noise is None or not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise = {noise!r}: must be >= 0 (fraction of the channel's range)")
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats = {repeats!r}: must be an integer >= 1")
     effects = {name: dict(params) for name, params in (effects or {}).items()}
-    variant = exp.base
+    variant = rec.base
     for name, params in effects.items():
         variant = fx.apply(name, params, variant)
-        b = fx.default_bounds(name, exp.cfg["spring"])
+        b = fx.default_bounds(name, rec.cfg["spring"])
         for k, v in params.items():
             if not b[k][0] <= v <= b[k][1]:
                 raise ValueError(f"effect {name}: {k} = {v!r} outside its bounds [{b[k][0]:g}, {b[k][1]:g}]")
-    fs = sample_rate or exp.sample_rate or 50.0 * exp.cfg["frequency"]
-    exp.lowpass = lowpass_hz if lowpass_hz is not None else exp.lowpass
-    times = np.arange(0.0, exp.duration + 0.5 / fs, 1.0 / fs)
-    if model is None or model.key != model_key(exp, times):
-        model = StandModel(exp, times)
+    rec.lowpass = lowpass_hz if lowpass_hz is not None else rec.lowpass
+    models = models if models is not None else Models()
+    out = Path(out)
+    truth = dict(effects=effects, noise=noise, lowpass=rec.lowpass, seed=seed)
+    if runs is None and repeats == 1:
+        fs = sample_rate or rec.sample_rate or 50.0 * rec.cfg["frequency"]
+        truth["noise_nrmse"] = _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diagnose=True)
+        write_json(out / "truth.json", truth)
+        return out, models
+    names, nrmse2, n = [], 0.0, 0
+    for i, run in enumerate(runs or [rec.excitation()]):
+        r = design_record(rec, {**rec.excitation(), **run})
+        fs = sample_rate or rec.sample_rate or 50.0 * r.cfg["frequency"]
+        for j in range(repeats):
+            names.append(f"r{i}_{j}")
+            e = _synth_record(r, out / names[-1], variant, effects, noise, fs, seed + len(names) - 1, models)
+            k = len(record_times(r, fs))
+            nrmse2, n = nrmse2 + k * e ** 2, n + k
+    tables = {"experiment": {"records": names}}
+    if "diagnose" in rec.cfg["tables"]:
+        tables["diagnose"] = rec.cfg["tables"]["diagnose"]
+    (out / "experiment.toml").write_text(f"# synthetic experiment from {rec.path}\n" + _toml(tables))
+    truth.update(noise_nrmse=math.sqrt(nrmse2 / n), records=names)
+    write_json(out / "truth.json", truth)
+    return out, models
+
+
+def _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diagnose=False):
+    """One synthetic record of ``rec``'s excitation into ``out``; returns its noise in the gap's units."""
+    times = record_times(rec, fs)
+    model = models.get(rec, times)
     d, F = model.channels(variant, filtered=False)
     rng = np.random.default_rng(seed)
-    if noise > 0:
-        d = d + rng.normal(0.0, noise * np.ptp(d), len(d))
-        F = F + rng.normal(0.0, noise * np.ptp(F), len(F))
-    d, F = sensor(d, fs, exp.lowpass), sensor(F, fs, exp.lowpass)
-    out = Path(out)
+    dn = d + (rng.normal(0.0, noise * np.ptp(d), len(d)) if noise > 0 else 0.0)
+    Fn = F + (rng.normal(0.0, noise * np.ptp(F), len(F)) if noise > 0 else 0.0)
+    dn, Fn, Fc = sensor(dn, fs, rec.lowpass), sensor(Fn, fs, rec.lowpass), sensor(F, fs, rec.lowpass)
     out.mkdir(parents=True, exist_ok=True)
-    tab = exp.cfg["tables"]
+    tab = rec.cfg["tables"]
     run = dict(tab["run"])
-    run["spring"] = os.path.relpath((exp.path.parent / run["spring"]).resolve(), out.resolve())
+    run["spring"] = os.path.relpath((rec.path.parent / run["spring"]).resolve(), out.resolve())
     run.pop("out", None)
+    if "state" in run:
+        run["state"] = os.path.relpath((rec.path.parent / run["state"]).resolve(), out.resolve())
     meas = {"data": "data.csv", "sample_rate": fs, "noise": float(noise), "seed": int(seed)}
-    if exp.lowpass is not None:
-        meas["lowpass"] = float(exp.lowpass)
-    tables = {"run": run, "stand": dict(tab["stand"]), "measurement": meas}
-    if "diagnose" in tab:
+    if rec.lowpass is not None:
+        meas["lowpass"] = float(rec.lowpass)
+    tables = {"run": run, "stand": {**rec.excitation(), "t_ramp": rec.t_ramp}, "measurement": meas}
+    if keep_diagnose and "diagnose" in tab:
         tables["diagnose"] = tab["diagnose"]
-    (out / "experiment.toml").write_text(f"# synthetic measurement from {exp.path}\n" + _toml(tables))
-    write_csv(out / "data.csv", {"time_s": times[: len(F)], "displacement_m": d, "force_N": F},
+    (out / "experiment.toml").write_text(f"# synthetic measurement from {rec.path}\n" + _toml(tables))
+    write_csv(out / "data.csv", {"time_s": times[: len(Fn)], "displacement_m": dn, "force_N": Fn},
               header_comment=f"synthetic stand measurement: {effects or 'baseline'}, noise {noise}, "
-                             f"low-pass {exp.lowpass} Hz, seed {seed}")
-    write_json(out / "truth.json", dict(effects=effects, noise=noise, lowpass=exp.lowpass, seed=seed))
-    return out, model
+                             f"low-pass {rec.lowpass} Hz, seed {seed}")
+    sel = times[: len(Fn)] >= rec.t_ramp
+    return float(np.sqrt(np.mean((Fn - Fc)[sel] ** 2)) / np.ptp(Fn))

@@ -14,7 +14,7 @@ dashpot in parallel with the spring. ``apply`` switches an effect on over a base
 
 from dataclasses import dataclass, replace
 
-from .contact import DEFAULT_GAMMA, Friction
+from .contact import Friction
 
 
 @dataclass(frozen=True)
@@ -46,13 +46,15 @@ class Variant:
     dashpot: float = 0.0
 
 
+FRICTION_LAWS = ("interleaf_friction", "static_kinetic_friction")     # one replaces the other in a model
+
 EFFECTS = {e.name: e for e in (
     Effect("interleaf_friction", "Coulomb friction between the leaves, constant mu (mu_s = mu_k)",
            (Param("mu", "-", 0.0, 1.0, 0.02, "friction coefficient"),)),
     Effect("static_kinetic_friction", "eq. (2): mu = mu_k + (mu_s - mu_k) exp(-gamma v), mu_s != mu_k",
-           (Param("mu_s", "-", 0.0, 1.0, 0.02, "static coefficient"),
-            Param("mu_k", "-", 0.0, 1.0, 0.02, "kinetic coefficient"),
-            Param("gamma", "s/m", 0.0, 200.0, 5.0, "decay with the sliding speed"))),
+           (Param("mu_s", "-", 0.0, 1.0, 0.03, "static coefficient"),
+            Param("mu_k", "-", 0.0, 1.0, 0.03, "kinetic coefficient"),
+            Param("gamma", "s/m", 0.0, 200.0, 10.0, "decay with the sliding speed"))),
     Effect("leaf_clearance", "gaps between the leaves: lower leaves' tips lowered, touching only when loaded",
            (Param("clearance", "m", 0.0, 0.005, 1e-4, "Spring.clearance"),), geometry=True),
     Effect("viscous_damping", "linear viscous dashpot in parallel with the spring, F = c v",
@@ -100,9 +102,26 @@ def apply(name, values, base):
     return replace(base, dashpot=v["c"])
 
 
-def start_gamma(base):
-    """Decay coefficient a static/kinetic search starts from: the baseline's, else the default of contact."""
-    return base.friction.gamma if base.friction.gamma > 0 else DEFAULT_GAMMA
+def start_values(name, optimum):
+    """Where a calibration of effect ``name`` starts from a previous optimum {effect: {param: value}}: its own
+    values, or for static/kinetic friction the constant-mu optimum (mu_s = mu_k = mu; gamma from the design)."""
+    if name in optimum:
+        return optimum[name]
+    if name == "static_kinetic_friction" and "interleaf_friction" in optimum:
+        mu = optimum["interleaf_friction"]["mu"]
+        return {"mu_s": mu, "mu_k": mu}
+    return {}
+
+
+def unidentifiable(name, bounds):
+    """Why bounds {param: (lo, hi)} leave a parameter of effect ``name`` without effect, else None: the decay
+    gamma of eq. (2) acts only through mu_s - mu_k."""
+    if name == "static_kinetic_friction" and bounds["gamma"][0] < bounds["gamma"][1]:
+        (s_lo, s_hi), (k_lo, k_hi) = bounds["mu_s"], bounds["mu_k"]
+        if s_lo == s_hi == k_lo == k_hi:
+            return (f"mu_s and mu_k fixed at {s_lo:g} (mu_s = mu_k) leave gamma without effect (eq. (2): "
+                    f"mu = mu_k + (mu_s - mu_k) exp(-gamma v))")
+    return None
 
 
 def dashpot_force(c, velocity):

@@ -619,7 +619,8 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
     return dict(status=status, **last, strain_energy_max_J=record.strain_max, wall_s=wall, simulated_s=st.time,
                 duration_s=duration, steps=st.step, dt_s=st.dt, sample_every=every,
                 history=None if h is None else dict(time_s=h[:, 0], deflection_m=h[:, 1], force_N=h[:, 2],
-                                                    friction_J=h[:, 3]), state=st, preload=pre)
+                                                    friction_J=h[:, 3], external_work_J=h[:, 7]),
+                state=st, preload=pre)
 
 
 def stand_random(pre, time_s, deflection_m, offset=0.0, friction=None, t_ramp=0.25, fade_s=0.25, sample_hz=1000.0,

@@ -5,7 +5,9 @@ The data come from meshes/diagnose_small_run.toml (the 20-hex8 two-leaf spring, 
 first calibrates, the second is held out) with one effect on, white noise of 0.2 % of each channel's
 range and the 500 Hz sensor low-pass; the baseline has the effect off. Tolerances are the issue's:
 the effect named, its parameters within 10 %, the gap cut by at least 80 %. All datasets share one
-StandModel (same baseline and excitation), so its preloads and runs are simulated once. ``-s`` prints
+Models pool (same baseline and excitation), so its preloads and runs are simulated once. These twins are
+single records: the noise floor is the cycle-to-cycle spread (an upper bound; repeats:
+tests/test_diagnose_twins.py). ``-s`` prints
 the figures.
 """
 
@@ -32,19 +34,17 @@ HIDDEN = {"interleaf_friction": {"mu": 0.2373}, "leaf_clearance": {"clearance": 
 def twins(tmp_path_factory):
     """{hidden effect: (folder, report)}: synthesized with one shared StandModel, then diagnosed."""
     root = tmp_path_factory.mktemp("twins")
-    model, out = None, {}
+    models, out = dg.Models(), {}
     for seed, (name, params) in enumerate(HIDDEN.items(), 1):
-        folder, model = dg.synthesize(RUN, root / f"data_{name}", {name: params} if name else {}, noise=NOISE,
-                                      seed=seed, model=model)
-        exp = dg.load_experiment(folder)
-        model = model if model.key == dg.model_key(exp, exp.data["time_s"]) else None
-        report = dg.diagnose(exp, root / f"out_{name}", model=model, progress=lambda s: None)
-        fr = report["forward_runs"]
+        folder, _ = dg.synthesize(RUN, root / f"data_{name}", {name: params} if name else {}, noise=NOISE,
+                                  seed=seed, models=models)
+        report = dg.diagnose(folder, root / f"out_{name}", models=models, progress=lambda s: None)
+        fr, fl = report["forward_runs"], report["noise_floor"]
         print(f"\nhidden {name} {params}: answer {report['effect']} {report['parameters']}; gap {report['gap_before']:.4f} "
               f"-> {report['gap_after']:.4f}, held out {report['gap_holdout_before']:.4f} -> "
-              f"{report['gap_holdout_after']:.4f}; noise {report['noise_nrmse']:.4f}, n_eff {report['n_eff']:.1f}; "
-              f"{fr['stand_runs']} new stand runs + {fr['preloads']} preloads of {fr['requests']} requested, "
-              f"{report['wall_s']:.0f} s")
+              f"{report['gap_holdout_after']:.4f}; noise floor {fl['nrmse']:.4f} ({fl['method']}), n_eff "
+              f"{report['n_eff']:.1f}; {fr['stand_runs']} new stand runs + {fr['preloads']} preloads of "
+              f"{fr['requests']} requested, {report['wall_s']:.0f} s")
         for c in report["candidates"]:
             print(f"   {c['effect']:24s} {c['parameters']} gap {c['gap_after']:.4f} BIC {c['score']:.1f}")
         out[name] = (folder, report)
@@ -99,8 +99,8 @@ def test_report_files_and_format(twins):
     assert "interleaf_friction" in (out / "report.md").read_text()
     for fig in ("loops.png", "residuals.png", "ranking.png"):
         assert (out / fig).stat().st_size > 10_000
-    exp = dg.load_experiment(folder)
-    assert list(exp.data) == list(dg.STAND_COLUMNS) and exp.sample_rate == 2000.0 and exp.lowpass == 500.0
+    rec = dg.load_experiment(folder).records[0]
+    assert list(rec.data) == list(dg.STAND_COLUMNS) and rec.sample_rate == 2000.0 and rec.lowpass == 500.0
     truth = json.loads((folder / "truth.json").read_text())
     assert truth["effects"] == {"interleaf_friction": HIDDEN["interleaf_friction"]}
 

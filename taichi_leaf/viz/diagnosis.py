@@ -1,9 +1,10 @@
 """Figures of a diagnosis folder (``taichi-leaf diagnose``), from its files only: comparison.csv
-(time_s, displacement_m, force_measured_N, force_baseline_N, force_corrected_N, holdout) and report.json.
+(record, time_s, displacement_m, force_measured_N, force_baseline_N, force_corrected_N, holdout) and
+report.json.
 
 loops.png: force-deflection, measured vs baseline vs corrected; residuals.png: force residuals of the
-baseline and the corrected model against time, the held-out part shaded; ranking.png: the candidates'
-gap after calibration and BIC score.
+baseline and the corrected model against time (the records one after another), the held-out parts shaded;
+ranking.png: the first step's candidates' gap after calibration (with the noise floor) and BIC score.
 """
 
 import json
@@ -39,13 +40,17 @@ def figures(folder):
 
     fig = Figure(figsize=(8, 4), layout="constrained")
     ax = fig.subplots()
-    t = c["time_s"]
+    t, shift = c["time_s"].copy(), 0.0
+    for i in np.unique(c["record"]):          # the records one after another
+        sel = c["record"] == i
+        t[sel] += shift
+        shift = t[sel][-1] + (t[sel][1] - t[sel][0])
+        hold = sel & (c["holdout"] > 0.5)
+        if hold.any():
+            ax.axvspan(t[hold][0], t[hold][-1], color="0.9", label="held out" if i == 0 else None)
     ax.plot(t, c["force_measured_N"] - c["force_baseline_N"], lw=1, label="measured - baseline")
     ax.plot(t, c["force_measured_N"] - c["force_corrected_N"], lw=1, label=f"measured - {corrected}")
-    hold = c["holdout"] > 0.5
-    if hold.any():
-        ax.axvspan(t[hold][0], t[hold][-1], color="0.9", label="held out")
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel("time [s]" + (" (records one after another)" if shift > c["time_s"].max() * 1.01 else ""))
     ax.set_ylabel("force residual [N]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
@@ -58,7 +63,8 @@ def figures(folder):
     scores = [r["score_baseline"]] + [k["score"] for k in r["candidates"]]
     y = np.arange(len(names))
     ax1.barh(y, gaps, color=["0.6"] + ["C0"] * (len(names) - 1))
-    ax1.axvline(r["noise_nrmse"], color="r", ls="--", lw=1, label="noise level")
+    if r["noise_floor"]:
+        ax1.axvline(r["noise_floor"]["nrmse"], color="r", ls="--", lw=1, label=f"noise floor ({r['noise_floor']['method']})")
     ax1.set_yticks(y, names)
     ax1.invert_yaxis()
     ax1.xaxis.set_major_locator(MaxNLocator(4))

@@ -1,0 +1,81 @@
+"""Twin experiments of the diagnosis (taichi_leaf.diagnose) on the small springs: a table of every twin
+(hidden effects, answer, parameters with 95 % intervals, gap before / after, noise floor vs the true
+noise, forward runs, wall time), as README 'Diagnosis' shows it.
+
+    PYTHONPATH=. python benchmarks/diagnose_twins.py [--only NAME ...] [--out DIR]
+
+Records: meshes/diagnose_small_run.toml (20 hex8, 40 Hz, 2 cycles: one calibrates, one is held out),
+white noise of 0.2 % of each channel's range, 500 Hz sensor low-pass, two repeats of every stand run
+(their spread is the noise floor). One Models pool serves all twins (shared preloads and runs).
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import taichi_leaf
+from taichi_leaf import diagnose as dg
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = ROOT / "meshes" / "diagnose_small_run.toml"
+ALL = ["interleaf_friction", "static_kinetic_friction", "leaf_clearance", "viscous_damping"]
+TWO_AMPLITUDES = [dict(amplitude=0.001, frequency=40.0, offset=0.001), dict(amplitude=0.0003, frequency=40.0, offset=0.0003)]
+TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
+    "static_kinetic": ({"static_kinetic_friction": {"mu_s": 0.32, "mu_k": 0.12, "gamma": 30.0}}, TWO_AMPLITUDES,
+                       ["interleaf_friction", "static_kinetic_friction"]),
+    "static_kinetic_2": ({"static_kinetic_friction": {"mu_s": 0.45, "mu_k": 0.25, "gamma": 80.0}}, TWO_AMPLITUDES,
+                         ["interleaf_friction", "static_kinetic_friction"]),
+    "friction_clearance": ({"interleaf_friction": {"mu": 0.3}, "leaf_clearance": {"clearance": 0.0015}}, None,
+                           ["interleaf_friction", "leaf_clearance"]),
+    "friction_damper": ({"interleaf_friction": {"mu": 0.15}, "viscous_damping": {"c": 1500.0}}, None, ALL),
+    "decoy_damper": ({"viscous_damping": {"c": 900.0}}, None, ALL),
+    "negative": ({}, None, ALL),
+}
+
+
+def run_file(tmp, candidates):
+    p = Path(tmp) / f"run_{len(candidates)}_{abs(hash(tuple(candidates))) % 10**6}.toml"
+    p.write_text(RUN.read_text().replace('"diagnose_small.toml"', f'"{ROOT / "meshes" / "diagnose_small.toml"}"')
+                 + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n")
+    return p
+
+
+def row(name, hidden, r, truth, wall):
+    h = "; ".join(f"{e} " + ", ".join(f"{k} = {v:g}" for k, v in p.items()) for e, p in hidden.items()) or "nothing"
+    params = ", ".join(f"{k} = {v:.4g} [{r['intervals'][k][0]:.4g}, {r['intervals'][k][1]:.4g}]"
+                       + ("" if r["identified"][k] else " (not identified)") for k, v in r["parameters"].items()) or "-"
+    fl, fr = r["noise_floor"], r["forward_runs"]
+    steps = " / ".join(f"{e['effect']} {e['gap_before']:.4f} -> {e['gap_after']:.4f}" for e in r["effects"]) or "-"
+    ind = f"; cannot separate {' and '.join(r['indistinct']['effects'])}" if r["indistinct"] else ""
+    return (f"| {name}: {h} | {r['effect']}{ind} | {params} | {r['gap_before']:.4f} / {r['gap_after']:.4f} / "
+            f"{fl['nrmse']:.4f} (true {truth['noise_nrmse']:.4f}); left {r['misfit']['ratio']:.2f} x"
+            f"{' significant' if r['misfit']['significant'] else ''} | {steps} | {fr['stand_runs']} + "
+            f"{fr['preloads']} | {wall:.0f} s |")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", default=list(TWINS), choices=list(TWINS))
+    ap.add_argument("--out", default=None, help="keep the twins' data and reports here")
+    args = ap.parse_args()
+    taichi_leaf.init(arch="cpu")
+    root = Path(args.out or tempfile.mkdtemp(prefix="twins_"))
+    models, rows = dg.Models(), []
+    for name in args.only:
+        hidden, runs, cands = TWINS[name]
+        t0 = time.perf_counter()
+        folder, _ = dg.synthesize(run_file(root, cands), root / f"data_{name}", hidden, noise=0.002, seed=21,
+                                  models=models, runs=runs, repeats=2)
+        r = dg.diagnose(folder, root / f"out_{name}", models=models, progress=lambda s: None)
+        truth = json.loads((folder / "truth.json").read_text())
+        rows.append(row(name, hidden, r, truth, time.perf_counter() - t0))
+        print(rows[-1], flush=True)
+    print("\n| hidden | answer | parameters [95 % interval] | gap before / after / noise floor | effects in order "
+          "(gap closed) | stand runs + preloads | wall |\n|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()

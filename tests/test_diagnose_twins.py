@@ -1,0 +1,245 @@
+"""Diagnosis of experiments of several records (taichi_leaf.diagnose): two effects at once (forward
+selection, joint calibration), the noise floor from repeated records, the estimators on exact data, and
+the bad input of experiments. The static/kinetic friction twins (two amplitudes: ~6 minutes on this shared
+CPU) are in benchmarks/diagnose_twins.py, beyond this file's time budget.
+
+Twins: meshes/diagnose_small_run.toml (20 hex8, 40 Hz, 2 cycles: the first calibrates, the second is held
+out), records synthesized with ``runs`` and ``repeats`` (white noise of 0.2 % of each channel's range,
+500 Hz sensor low-pass). Tolerances are the issue's: named, parameters within 10 %, the true values inside
+the 95 % intervals, the noise floor within 20 % of the true noise (its sampling error with ~70 effective
+degrees of freedom is ~9 %). One Models pool serves all twins (shared preloads and runs). ``-s`` prints
+the figures. The full twin table is benchmarks/diagnose_twins.py.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_leaf import diagnose as dg
+from taichi_leaf.cli import main
+
+MESHES = Path(__file__).resolve().parents[1] / "meshes"
+RUN = MESHES / "diagnose_small_run.toml"
+NOISE = 0.002
+FC = {"interleaf_friction": {"mu": 0.3}, "leaf_clearance": {"clearance": 0.0015}}
+
+
+def _run_file(tmp, candidates):
+    p = tmp / "run.toml"
+    p.write_text(RUN.read_text().replace('"diagnose_small.toml"', f'"{MESHES / "diagnose_small.toml"}"')
+                 + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n")
+    return p
+
+
+def _show(name, r, truth):
+    fl, fr = r["noise_floor"], r["forward_runs"]
+    print(f"\n{name}: answer {r['effect']} {r['parameters']} intervals {r['intervals']}; gap {r['gap_before']:.4f} -> "
+          f"{r['gap_after']:.4f} (held out {r['gap_holdout_after']:.4f}); floor {fl['nrmse']:.5f} ({fl['method']}) vs "
+          f"true {truth['noise_nrmse']:.5f}; misfit {r['misfit']['ratio']:.2f} x; {fr['stand_runs']} runs, "
+          f"{fr['preloads']} preloads, {r['wall_s']:.0f} s")
+    for i, s in enumerate(r["steps"], 1):
+        for c in s["candidates"]:
+            print(f"   step {i}: {c['effect']:42s} {c['parameters']} gap {c['gap_after']:.4f} BIC {c['score']:.1f}")
+
+
+@pytest.fixture(scope="module")
+def twins(tmp_path_factory):
+    root = tmp_path_factory.mktemp("twins2")
+    models, out = dg.Models(), {}
+    for name, hidden, runs, cands in (("fc", FC, None, ["interleaf_friction", "leaf_clearance"]),):
+        folder, _ = dg.synthesize(_run_file(root, cands), root / f"data_{name}", hidden, noise=NOISE, seed=11,
+                                  models=models, runs=runs, repeats=2)
+        truth = json.loads((folder / "truth.json").read_text())
+        r = dg.diagnose(folder, root / f"out_{name}", models=models, progress=lambda s: None)
+        _show(name, r, truth)
+        out[name] = (folder, r, truth)
+    exp = dg.load_experiment(out["fc"][0])         # the two-effect record with one candidate only
+    exp.candidates, exp.bounds = ("leaf_clearance",), {"leaf_clearance": exp.bounds["leaf_clearance"]}
+    out["fc_single"] = (None, dg.diagnose(exp, models=models, progress=lambda s: None), out["fc"][2])
+    _show("fc, clearance only", out["fc_single"][1], out["fc"][2])
+    return out
+
+
+def _within(r, hidden, rel=0.10):
+    for params in hidden.values():
+        for k, v in params.items():
+            assert r["parameters"][k] == pytest.approx(v, rel=rel), k
+            assert r["identified"][k], k
+
+
+def test_friction_and_clearance_both_named_in_order_with_what_each_closed(twins):
+    _, r, truth = twins["fc"]
+    assert set(r["effect"].split(" + ")) == set(FC), r["steps"]
+    _within(r, FC)
+    assert [e["effect"] for e in r["effects"]] == r["effect"].split(" + ")
+    assert all(e["gap_after"] < e["gap_before"] for e in r["effects"])
+    assert r["misfit"]["significant"] is False and r["missing"] is None
+
+
+def test_single_effect_fit_of_a_two_effect_record_reports_a_significant_misfit(twins):
+    r = twins["fc_single"][1]
+    assert r["effect"] == "leaf_clearance"
+    assert r["misfit"]["significant"] is True and "still missing" in r["missing"]
+    assert twins["fc"][1]["steps"][0]["misfit"]["significant"] is True     # forward selection's first step
+
+
+def test_noise_floor_from_repeats_within_20_percent_of_the_true_noise(twins):
+    _, r, truth = twins["fc"]
+    assert r["noise_floor"]["method"] == "repeats"
+    assert r["noise_floor"]["nrmse"] == pytest.approx(truth["noise_nrmse"], rel=0.20)
+
+
+def test_report_of_an_experiment(twins):
+    folder, r, _ = twins["fc"]
+    out = Path(str(folder).replace("data_", "out_"))
+    saved = json.loads((out / "report.json").read_text())
+    assert [Path(x["path"]).parent.name for x in saved["records"]] == ["r0_0", "r0_1"]
+    md = (out / "report.md").read_text()
+    assert "Noise floor" in md and "95 % intervals" in md and "| 2 | " in md     # the effects in order
+    for fig in ("loops.png", "residuals.png", "ranking.png"):
+        assert (out / fig).stat().st_size > 10_000
+
+
+# --- the estimators on exact data (no kernels) ---------------------------------------------------------
+
+class _Rec:
+    def __init__(self, t, force):
+        self.data, self.t_ramp, self.cfg = dict(time_s=t, force_N=force), 0.0, dict(frequency=40.0)
+
+
+class _Model:
+    fs = 2000.0
+
+
+def test_noise_floor_of_repeats_is_the_noise_and_without_repeats_an_upper_bound():
+    """Records = a periodic force + white noise of std sigma (range 2): the repeats' spread is sigma / 2
+    in gap units (sampling error 1 / sqrt(2 dof) = 1.1 % with 4000 dof: tolerance 5 %)."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0.0, 0.5, 1 / 2000.0)
+    clean = np.sin(2 * np.pi * 40 * t) + 0.1 * np.sin(6 * np.pi * 40 * t)
+    sigma = 0.01
+
+    class P:
+        parts = []
+
+    m = _Model()
+    for _ in range(5):
+        F = clean + rng.normal(0, sigma, len(t))
+        P.parts.append((_Rec(t, F), m, None, F, 2.2))
+    fl = dg.noise_floor(P)
+    assert fl["method"] == "repeats" and fl["dof"] == 4 * len(t)
+    assert fl["nrmse"] == pytest.approx(sigma / 2.2, rel=0.05)
+    P.parts = P.parts[:1]                          # one record: the cycles' spread
+    one = dg.noise_floor(P)
+    assert one["method"] == "cycles" and one["nrmse"] == pytest.approx(sigma / 2.2, rel=0.10)
+    P.parts = [(_Rec(t, clean + 0.05 * np.sin(2 * np.pi * 57 * t)), m, None, clean, 2.2)]   # non-periodic
+    assert dg.noise_floor(P)["nrmse"] > 0.05 / math.sqrt(2) / 2.2 * 0.8
+
+
+def test_intervals_of_a_linear_model_and_of_an_uninformed_parameter():
+    """Linear least squares y = a + b x: the Jacobian intervals are the textbook ones (t quantile, s^2
+    (X^T X)^-1), to round-off; a parameter without effect (zero column) gets its whole bounds."""
+    from scipy import stats
+    rng = np.random.default_rng(2)
+    x = np.linspace(0, 1, 50)
+    y = 1.0 + 2.0 * x + rng.normal(0, 0.1, 50)
+    X = np.column_stack([np.ones(50), x])
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    r = y - X @ beta
+    keys = [("e", type("Q", (), {"name": "a"})), ("e", type("Q", (), {"name": "b"})), ("e", type("Q", (), {"name": "g"}))]
+    fit = dict(jac=np.column_stack([-X, np.zeros(50)]), residual=r, keys=keys, free=np.array([True, True, True]),
+               values={"e": {"a": beta[0], "b": beta[1], "g": 5.0}}, lo=np.array([-10, -10, 0.0]),
+               hi=np.array([10, 10, 10.0]))
+    ints, ident = dg.intervals(fit, n_eff=50)
+    s2 = r @ r / 47              # k = 3 (the uninformed parameter counts): s^2 and t with n - k = 47
+    half = stats.t.ppf(0.975, 47) * np.sqrt(s2 * np.diag(np.linalg.inv(X.T @ X)))
+    for i, k in enumerate("ab"):
+        assert ints[k][0] == pytest.approx(beta[i] - half[i], rel=1e-9, abs=1e-12)
+        assert ints[k][1] == pytest.approx(beta[i] + half[i], rel=1e-9, abs=1e-12)
+        assert ident[k]
+    assert ints["g"] == (0.0, 10.0) and not ident["g"]
+
+
+# --- bad input of experiments: named before any kernel runs --------------------------------------------
+
+def _record(root, name, kind="stand", spring="diagnose_small.toml", diagnose=""):
+    d = root / name
+    d.mkdir(parents=True)
+    if kind == "stand":
+        text = RUN.read_text().replace('"diagnose_small.toml"', f'"{MESHES / spring}"') + diagnose
+    else:
+        text = f'[run]\nkind = "road"\nspring = "{MESHES / spring}"\n'
+    (d / "experiment.toml").write_text(text)
+    t = np.arange(0.0, 0.0526, 1 / 2000.0)
+    cols = ({"time_s": t, "displacement_m": 0 * t, "force_N": 1e3 * t} if kind == "stand" else
+            {"time_s": t, "road_m": 0 * t, "acc_axle": 0 * t, "acc_body": 0 * t, "acc_seat": 0 * t})
+    from taichi_leaf.io import write_csv
+    write_csv(d / "data.csv", cols)
+    return d
+
+
+def _experiment(root, records, diagnose=""):
+    (root / "experiment.toml").write_text(f"[experiment]\nrecords = {json.dumps(records)}\n{diagnose}")
+    return root
+
+
+@pytest.mark.parametrize("setup, message", [
+    (lambda r: (_record(r, "a"), _record(r, "b", kind="road")),
+     r"records\[1\] = 'b' cannot be combined with records\[0\] = 'a': \[run\] kind differs"),
+    (lambda r: (_record(r, "a"), _record(r, "b", spring="small_2leaf.toml")),
+     r"records\[1\] = 'b' cannot be combined .*\[run\] spring differs"),
+    (lambda r: (_record(r, "a"), _record(r, "b", diagnose='\n[diagnose]\nevidence = 5.0\n')),
+     r"b/experiment.toml: \[diagnose\]: a record of the experiment"),
+])
+def test_records_that_cannot_be_combined(tmp_path, setup, message):
+    setup(tmp_path)
+    _experiment(tmp_path, ["a", "b"])
+    with pytest.raises(ValueError, match=message) as e:
+        dg.load_experiment(tmp_path)
+    assert "experiment.toml" in str(e.value)
+    assert main(["diagnose", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+
+
+@pytest.mark.parametrize("diagnose, message", [
+    ('[diagnose]\ncandidates = ["static_kinetic_friction"]\n[diagnose.bounds.static_kinetic_friction]\n'
+     'mu_s = 0.2\nmu_k = [0.2, 0.2]\n',
+     r"\[diagnose.bounds.static_kinetic_friction\]: mu_s and mu_k fixed at 0.2 \(mu_s = mu_k\) leave gamma without effect"),
+    ('[diagnose]\ncandidates = ["interleaf_friction"]\n[diagnose.design]\namplitudes = [0.001]\nfrequencies = [40.0]\n',
+     r"\[diagnose.design\]: an experiment design tells candidates apart, and \[diagnose\] candidates = .* fewer than two"),
+    ('[diagnose.design]\nfrequencies = [40.0]\n', r"\[diagnose.design\] amplitudes = None: must be a non-empty list"),
+    ('[diagnose.design]\namplitudes = [0.001]\nfrequencies = [1e5]\n', r"\[diagnose.design\] frequencies: 100000 Hz"),
+    ('[diagnose]\nholdout_cycles = 2\n', r"\[diagnose\] holdout_cycles = 2: .* in every record"),
+    ('[diagnose.bounds.viscous_damping]\nc = [0, 10]\n[diagnose]\ncandidates = ["interleaf_friction"]\n',
+     r"\[diagnose.bounds.viscous_damping\]: viscous_damping is not among the \[diagnose\] candidates"),
+])
+def test_bad_diagnose_table_of_an_experiment(tmp_path, diagnose, message):
+    _record(tmp_path, "a")
+    _experiment(tmp_path, ["a"], diagnose)
+    with pytest.raises(ValueError, match=message) as e:
+        dg.load_experiment(tmp_path)
+    assert str(tmp_path / "experiment.toml") in str(e.value)
+
+
+def test_experiment_lists_a_missing_record(tmp_path):
+    _experiment(tmp_path, ["nowhere"])
+    with pytest.raises(ValueError, match=r"experiment.toml: \[experiment\] records\[0\] = 'nowhere': no record"):
+        dg.load_experiment(tmp_path)
+
+
+def test_cli_synth_experiment_and_diagnose(tmp_path, capsys):
+    """synth --stand-run --repeats writes an experiment of records; diagnose names the dashpot (c is linear:
+    one FE run) and its noise floor comes from the repeats."""
+    data = tmp_path / "m"
+    run = _run_file(tmp_path, ["viscous_damping"])
+    assert main(["synth", str(run), "--effect", "viscous_damping", "--param", "c=900", "--noise", "0.002",
+                 "--stand-run", "0.0005:40", "--repeats", "2", "--out", str(data)]) == 0
+    assert sorted(p.name for p in data.iterdir()) == ["experiment.toml", "r0_0", "r0_1", "truth.json"]
+    assert main(["diagnose", str(data), "--out", str(tmp_path / "o")]) == 0
+    r = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert r["effect"] == "viscous_damping" and r["parameters"]["c"] == pytest.approx(900.0, rel=0.10)
+    assert r["noise_floor"]["method"] == "repeats"
+    assert "noise floor" in capsys.readouterr().out
+    assert main(["synth", str(run), "--stand-run", "0.001", "--out", str(tmp_path / "x")]) == 2
