@@ -17,13 +17,21 @@ from .plots import _save
 METRICS = ("A(8)", "T")
 
 
+def _label(r):
+    """A level as the bar's label: a number with its unit, or a T definition's name."""
+    try:
+        return f"{float(r['level']):g} {r['unit']}".strip()
+    except ValueError:
+        return r["level"]
+
+
 def tornado_figure(folder, out=None):
     """fig_tornado.png from sensitivity.csv; returns its path."""
     folder = Path(folder)
     with open(folder / "sensitivity.csv") as fh:
         rows = list(csv.DictReader(fh))
     classes = list(dict.fromkeys(r["road_class"] for r in rows))
-    fig = Figure(figsize=(4.2 * len(classes) + 1, 3.4 * len(METRICS)), layout="constrained")
+    fig = Figure(figsize=(max(4.2 * len(classes) + 1, 7.0), 3.4 * len(METRICS)), layout="constrained")
     axes = np.array(fig.subplots(len(METRICS), len(classes), squeeze=False))
     for i, metric in enumerate(METRICS):
         for j, c in enumerate(classes):
@@ -36,7 +44,7 @@ def tornado_figure(folder, out=None):
                 for k, r in enumerate(levels):
                     e, off = float(r["effect_points"]), (k - (len(levels) - 1) / 2) * 0.8 / max(len(levels), 1)
                     ax.barh(y + off, e, 0.8 / max(len(levels), 1), color=f"C{k}", alpha=0.7)
-                    ax.annotate(r["level"], (e, y + off), fontsize="x-small", va="center",
+                    ax.annotate(_label(r), (e, y + off), fontsize="x-small", va="center",
                                 ha="left" if e >= 0 else "right", xytext=(3 if e >= 0 else -3, 0),
                                 textcoords="offset points")
             ax.axvline(0, color="k", lw=0.8)
@@ -48,5 +56,5 @@ def tornado_figure(folder, out=None):
                              + (f", paper {float(paper):+.1f} %" if paper else ""), fontsize="small")
             ax.grid(axis="x", alpha=0.3)
             ax.set_xlabel("effect on the difference [pp]")
-    fig.suptitle("what carries the friction effect: rusty_dry vs graphite_grease, one factor at a time")
+    fig.suptitle("rusty_dry vs graphite_grease: effect of one factor at a time")
     return _save(fig, out or folder / "fig_tornado.png")
