@@ -20,7 +20,7 @@ METRICS = ("A(8)", "T")
 def _label(r):
     """A level as the bar's label: a number with its unit, or a T definition's name."""
     try:
-        return f"{float(r['level']):g} {r['unit']}".strip()
+        return f"{float(r['level']):g} {r['unit'].strip('-')}".strip()
     except ValueError:
         return r["level"]
 
