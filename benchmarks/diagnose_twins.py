@@ -36,7 +36,7 @@ TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
 
 
 def run_file(tmp, candidates):
-    p = Path(tmp) / f"run_{len(candidates)}_{abs(hash(tuple(candidates))) % 10**6}.toml"
+    p = Path(tmp) / f"run_{'_'.join(c.split('_')[0] for c in candidates)}.toml"
     p.write_text(RUN.read_text().replace('"diagnose_small.toml"', f'"{ROOT / "meshes" / "diagnose_small.toml"}"')
                  + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n")
     return p
@@ -62,6 +62,7 @@ def main():
     args = ap.parse_args()
     taichi_leaf.init(arch="cpu")
     root = Path(args.out or tempfile.mkdtemp(prefix="twins_"))
+    root.mkdir(parents=True, exist_ok=True)
     models, rows = dg.Models(), []
     for name in args.only:
         hidden, runs, cands = TWINS[name]

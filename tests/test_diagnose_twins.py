@@ -243,3 +243,13 @@ def test_cli_synth_experiment_and_diagnose(tmp_path, capsys):
     assert r["noise_floor"]["method"] == "repeats"
     assert "noise floor" in capsys.readouterr().out
     assert main(["synth", str(run), "--stand-run", "0.001", "--out", str(tmp_path / "x")]) == 2
+    # the design run telling c = 0 from c = 900 apart: the dashpot force grows with the frequency and a
+    # record of 2 cycles has samples ~ 1 / f: sum (F_a - F_b)^2 ~ f, 80 Hz 2 x 40 Hz; sigma is the floor x
+    # the predicted range, which the spring's dynamics (first mode ~340 Hz, eyes sliding on the stand) move
+    # with the frequency: the ratio within 1.5 .. 3 (measured 2.24)
+    exp = dg.load_experiment(data)
+    exp.design = [dict(amplitude=0.0005, frequency=f, cycles=2, offset=0.0005) for f in (40.0, 80.0)]
+    fits = [dict(values={"viscous_damping": {"c": c}}) for c in (0.0, 900.0)]
+    rows = dg.design(exp, dg.Models(), r["noise_floor"], fits)
+    assert [row["frequency"] for row in rows] == [80.0, 40.0]
+    assert 1.5 < rows[0]["expected_evidence"] / rows[1]["expected_evidence"] < 3.0
