@@ -258,8 +258,7 @@ def element_kinematics(st: ti.template(), e):
 
 @ti.func
 def element_force(st: ti.template(), e, scatter: ti.template()):
-    """Internal nodal forces of element e added to st.f; returns det F. scatter: by ``+=`` (serial loops,
-    atomics on a GPU), else by plain adds (slabs: no other thread touches these nodes).
+    """Internal nodal forces of element e: added to st.f (scatter) or written to st.fe[e, a]; returns det F.
 
     f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q.
     """
@@ -270,11 +269,10 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
         fa = P @ st.bgrad[e, a]
         for k in ti.static(range(4)):
             fa += (0.125 * _H[a][k]) * Qg[:, k]
-        n = st.conn[e, a]
         if ti.static(scatter):
-            st.f[n] += fa
+            st.f[st.conn[e, a]] += fa
         else:
-            st.f[n] = st.f[n] + fa
+            st.fe[e, a] = fa
     return F.determinant()
 
 

@@ -24,7 +24,7 @@ def _elements(st: Pack, scatter: ti.template(), n: ti.i32):
 
 
 @ti.kernel
-def _contact(st: Pack, n: ti.i32, dt: ti.f64):
+def _contact(st: Pack, scatter: ti.template(), n: ti.i32, dt: ti.f64):
     ti.loop_config(serialize=True)
     for _ in range(n):
         for k in range(st.sl_node.shape[0]):
@@ -32,25 +32,25 @@ def _contact(st: Pack, n: ti.i32, dt: ti.f64):
 
 
 @ti.kernel
-def _search(st: Pack, n: ti.i32):
+def _search(st: Pack, scatter: ti.template(), n: ti.i32):
     ti.loop_config(serialize=True)
     for _ in range(n):
         contact_search(st)
 
 
 @ti.kernel
-def _bodies(st: Pack, fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
+def _bodies(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
     ti.loop_config(serialize=True)
     for _ in range(n):
-        body_forces(st, fw, t, dt, 0)
+        body_forces(st, scatter, fw, t, dt, 0)
 
 
 @ti.kernel
-def _fibres(st: Pack, fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
+def _fibres(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
     ti.loop_config(serialize=True)
     for _ in range(n):
         for f in range(st.fib.shape[0]):
-            fibre_update(st, fw, f, t, dt, 0.0)
+            fibre_update(st, scatter, fw, f, t, dt, 0.0)
 
 
 def step_profile(st, steps=2000, repeats=3):
@@ -65,10 +65,10 @@ def step_profile(st, steps=2000, repeats=3):
     every = st.solver.contact_search_every
     probes = dict(
         elements=lambda n: _elements(st.pack, st.scatter, n),
-        contact=lambda n: _contact(st.pack, n, st.dt),
-        search=lambda n: _search(st.pack, max(1, n // every)),
-        bodies=lambda n: _bodies(st.pack, st.fw, n, st.time, st.dt),
-        nodes=lambda n: _fibres(st.pack, st.fw, n, st.time, st.dt),
+        contact=lambda n: _contact(st.pack, st.scatter, n, st.dt),
+        search=lambda n: _search(st.pack, st.scatter, max(1, n // every)),
+        bodies=lambda n: _bodies(st.pack, st.scatter, st.fw, n, st.time, st.dt),
+        nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, n, st.time, st.dt),
         step=lambda n: st.advance(n))
     out = {}
     for name, fn in probes.items():

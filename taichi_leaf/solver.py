@@ -7,10 +7,8 @@ Loop structure (see shared/reference/performance-notes.md): on the CPU a kernel 
 step of a leaf-spring mesh, so small meshes run many steps inside ONE kernel with a serial outer loop
 (``fused``); large meshes and GPUs launch a parallel element kernel and a parallel node kernel per step
 (``parallel``). Both use the same functions and give the same numbers to round-off. Serial loops and GPUs
-scatter element forces straight into the nodes (GPUs by atomics); parallel CPU loops run the elements in
-slabs across the mesh's longest side, even slabs and then odd ones, each slab serially: two slabs of one
-parity share no node, so the nodes take plain (not atomic) adds, which cost ~1.6x on the CPU, and no
-per-element buffer and gather pass (a second sweep through memory) is needed.
+scatter element forces straight into the nodes; parallel CPU loops write a per-element buffer that the
+nodes gather through a CSR incidence list, because CPU floating-point atomics cost ~1.6x.
 """
 
 import math
@@ -83,19 +81,12 @@ def plan_time_step(geo, material, solver):
     return TimeStep(dt, dt_crit, dt_stable, e_min, added, 100.0 * added / base, lsdyna), scale
 
 
-def element_slabs(points, hexes):
-    """(slab_ptr, slab_elem): the elements binned by centroid along the mesh's longest side into slabs
-    at least as wide as the widest element along it, so that elements sharing a node lie in one slab or
-    in neighbouring ones: slabs 0, 2, 4, ... share no node, nor do 1, 3, 5, ... (slab k holds
-    slab_elem[slab_ptr[k]:slab_ptr[k + 1]], in element order)."""
-    p = np.asarray(points, float)[hexes]
-    axis = int(np.argmax(np.ptp(np.asarray(points, float), axis=0)))
-    c = p[:, :, axis].mean(axis=1)
-    width = max(float(np.ptp(p[:, :, axis], axis=1).max()), 1e-300)
-    slab = np.floor((c - c.min()) / width).astype(np.int64)
-    ptr = np.zeros(slab.max() + 2, np.int64)
-    np.add.at(ptr, slab + 1, 1)
-    return np.cumsum(ptr).astype(np.int32), np.argsort(slab, kind="stable").astype(np.int32)
+def _csr_incidence(hexes, n_nodes):
+    flat = hexes.ravel()
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n_nodes + 1, np.int32)
+    np.add.at(ptr, flat + 1, 1)
+    return np.cumsum(ptr).astype(np.int32), order.astype(np.int32)
 
 
 def _numpy_dtype(dtype):
@@ -120,8 +111,8 @@ class StatePack:
         conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(ti.types.vector(2, ti.f64), 1),
-        sigma=(ti.types.matrix(3, 3, ti.f64), 1), slab_ptr=(ti.i32, 1), slab_elem=(ti.i32, 1),
-        X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1),
+        sigma=(ti.types.matrix(3, 3, ti.f64), 1), inc_ptr=(ti.i32, 1), inc=(ti.i32, 1),
+        X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
         load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
         bad_element=(ti.i32, 1), sums=(ti.f64, 1),
@@ -194,13 +185,15 @@ class State:
         for k, (t0, dtab, vals) in enumerate(tables):
             tab[k, :len(vals)] = vals
             meta[k] = (t0, dtab, len(vals))
-        slab_ptr, slab_elem = element_slabs(pts, hexes)
+        ptr, inc = _csr_incidence(hexes, nn)
         zeros3 = np.zeros((nn, 3))
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
             w_el=np.zeros((ne, 2)), sigma=np.zeros((ne, 3, 3)),
-            slab_ptr=slab_ptr, slab_elem=slab_elem, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
+            inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
+            # per-element force buffer, used by the gather assembly only
+            fe=np.zeros((ne, 8, 3) if not self.scatter else (1, 8, 3)),
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
             w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
@@ -344,10 +337,10 @@ class State:
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""
         if not self._started:
             if self.contact:
-                _search_parallel(self.pack)
+                _search_parallel(self.pack, self.scatter)
                 self._check_initial_penetration()
             _forces_parallel(self.pack, self.scatter, self.dt, 0)
-            _half_step_back(self.pack, self.fw, self.time, self.dt)
+            _half_step_back(self.pack, self.scatter, self.fw, self.time, self.dt)
             self._started = True
             self.energy0 = None
             self.energies()   # the reference total energy of the balance
@@ -355,7 +348,7 @@ class State:
     def _check_initial_penetration(self):
         """Warn (naming node, pair and depth) about slave nodes that start inside a master surface;
         with resolve_penetration=True move them onto it (reference and current position)."""
-        _contact_gaps(self.pack)
+        _contact_gaps(self.pack, self.scatter)
         gap = self.sl_gap.to_numpy()
         nodes = self.contact_data["sl_node"]
         tol = self.penetration_tol
@@ -426,21 +419,21 @@ class State:
         contact forces minus external loads on those nodes (quasi-static: inertia neglected)."""
         ids = self.mesh.node_set(nodes)
         f = self.internal_forces()
-        _node_external(self.pack, self.time)
+        _node_external(self.pack, self.scatter, self.time)
         f_ext = self.f.to_numpy()
-        _clear_forces(self.pack)   # the element loop adds into a zero buffer
+        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return (f - f_ext)[ids].sum(axis=0)
 
     def internal_forces(self):
         """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
         _internal_forces(self.pack, self.scatter, self.dt)
         f = self.f.to_numpy()
-        _clear_forces(self.pack)   # the element loop adds into a zero buffer
+        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return f
 
     def element_results(self):
         """Per element: (strain energy of the constant part, hourglass energy, Cauchy stress (3, 3))."""
-        _eval_elements(self.pack)
+        _eval_elements(self.pack, self.scatter)
         w = self.w_el.to_numpy()
         return w[:, 0], w[:, 1], self.sigma.to_numpy()
 
@@ -473,11 +466,11 @@ class State:
         else:
             for k in range(n_steps):
                 if self.contact and (self.step + k) % every == 0:
-                    _search_parallel(self.pack)
+                    _search_parallel(self.pack, self.scatter)
                 _forces_parallel(self.pack, self.scatter, self.dt, 1)
                 if self.body_names:
-                    _bodies_parallel(self.pack, self.fw, self.time + k * self.dt, self.dt, alpha)
-                _update_parallel(self.pack, self.fw, self.time + k * self.dt, self.dt, alpha)
+                    _bodies_parallel(self.pack, self.scatter, self.fw, self.time + k * self.dt, self.dt, alpha)
+                _update_parallel(self.pack, self.scatter, self.fw, self.time + k * self.dt, self.dt, alpha)
         self.step += n_steps
         self.time += n_steps * self.dt
         bad = int(self.bad_element[0])
@@ -690,9 +683,20 @@ def curve_value(st: ti.template(), cid, t):
 
 
 @ti.func
-def node_force(st: ti.template(), i):
-    """Assembled internal + contact force of node i; clears st.f[i] for the next step's assembly."""
+def gathered_force(st: ti.template(), scatter: ti.template(), i):
+    """Assembled internal + contact force of node i (scatter buffer plus gathered element forces)."""
     fi = st.f[i]
+    if ti.static(not scatter):
+        for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
+            j = st.inc[k]
+            fi += st.fe[j // 8, j % 8]
+    return fi
+
+
+@ti.func
+def node_force(st: ti.template(), scatter: ti.template(), i):
+    """gathered_force of node i; clears the scatter buffer st.f for the next step."""
+    fi = gathered_force(st, scatter, i)
     st.f[i] = ti.Vector.zero(ti.f64, 3)
     return fi
 
@@ -738,7 +742,7 @@ def spring_damper(st: ti.template(), s, t, dt):
 
 
 @ti.func
-def body_forces(st: ti.template(), fw: ti.template(), t, dt, commit):
+def body_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), t, dt, commit):
     """Net force on every rigid body at time t into rb[:, 2]: its linked nodes' external minus internal
     forces, its own forces and the spring-dampers. commit = 1 (in a step) accumulates their work in
     sums[N_SUMS:]: spring-damper dissipation, road input."""
@@ -747,10 +751,10 @@ def body_forces(st: ti.template(), fw: ti.template(), t, dt, commit):
     for k in range(st.link.shape[0]):
         i, b = st.link[k][0], st.link[k][1]
         if b >= 0:
-            f = external_force(st, i, t) - st.f[i]
+            f = external_force(st, i, t) - gathered_force(st, scatter, i)
             st.rb[b][2] += component(f, ti.cast(st.rb_par[b][2], ti.i32))
     for f in range(st.fib.shape[0]):
-        b, force = fibre_body_force(st, fw, f, t, dt)
+        b, force = fibre_body_force(st, scatter, fw, f, t, dt)
         if b >= 0:
             st.rb[b][2] += force
     for s in range(st.sd.shape[0]):
@@ -768,10 +772,10 @@ def body_forces(st: ti.template(), fw: ti.template(), t, dt, commit):
 
 
 @ti.func
-def bodies_step(st: ti.template(), fw: ti.template(), t, dt, alpha):
+def bodies_step(st: ti.template(), scatter: ti.template(), fw: ti.template(), t, dt, alpha):
     """Rigid bodies from t to t + dt: body_forces, then the central-difference update (the linked nodes
     take the new velocity in fibre_update); body damping and own-force work into sums[N_SUMS:]."""
-    body_forces(st, fw, t, dt, 1)
+    body_forces(st, scatter, fw, t, dt, 1)
     h = 0.5 * alpha * dt
     for b in range(st.rb.shape[0]):
         vo = st.rb[b][1]
@@ -827,9 +831,9 @@ def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
 
 
 @ti.func
-def fibre_forces(st: ti.template(), fw: ti.template(), f, t, clear: ti.template()):
+def fibre_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, clear: ti.template()):
     """Node ids, count, masses, f_ext - f_int (fw x 3) and f_ext of fibre f's nodes at time t
-    (clear: take the forces with node_force, which empties the assembly buffer st.f, else read them)."""
+    (clear: take the forces with node_force, which empties the scatter buffer, else gathered_force)."""
     ids = st.fib[f]
     n = 0
     m = ti.Vector.zero(ti.f64, fw)
@@ -843,9 +847,9 @@ def fibre_forces(st: ti.template(), fw: ti.template(), f, t, clear: ti.template(
             fe = external_force(st, i, t)
             fi = ti.Vector.zero(ti.f64, 3)
             if ti.static(clear):
-                fi = node_force(st, i)
+                fi = node_force(st, scatter, i)
             else:
-                fi = st.f[i]
+                fi = gathered_force(st, scatter, i)
             for c in ti.static(range(3)):
                 r[a, c] = fe[c] - fi[c]
                 fx[a, c] = fe[c]
@@ -853,7 +857,7 @@ def fibre_forces(st: ti.template(), fw: ti.template(), f, t, clear: ti.template(
 
 
 @ti.func
-def fibre_update(st: ti.template(), fw: ti.template(), f, t, dt, alpha):
+def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
     """Central-difference update of fibre f's nodes from t to t + dt, with the work it implies.
 
     Per component c the fibre's mass is M*_c = diag(m + beta_c) - beta_c / n 1 1^T (mass_scaling; a
@@ -863,7 +867,7 @@ def fibre_update(st: ti.template(), fw: ti.template(), f, t, dt, alpha):
     update v_{n+1/2} = ((1 - h) v + dt a) / (1 + h), h = alpha dt / 2: damping alpha M* v, dissipating
     alpha vbar^T M* vbar over the free and linked nodes.
     """
-    ids, n, m, r, fx = fibre_forces(st, fw, f, t, True)
+    ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, True)
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
     W = ti.Matrix.zero(ti.f64, fw, 3)        # per node: external, prescribed-motion and damping work
@@ -921,11 +925,11 @@ def fibre_update(st: ti.template(), fw: ti.template(), f, t, dt, alpha):
 
 
 @ti.func
-def fibre_kinetic(st: ti.template(), fw: ti.template(), f, t, dt, alpha, back: ti.template()):
+def fibre_kinetic(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha, back: ti.template()):
     """Fibre f at time t: with back, store v_{-1/2} = v_0 - dt/2 a_0 on the free components (the
     central-difference start; the other nodes' accelerations taken as 0); else return its kinetic energy
     1/2 v^T M* v with the full-step velocities v_n = v_{n-1/2} + dt/2 (a_n - alpha v) on free components."""
-    ids, n, m, r, fx = fibre_forces(st, fw, f, t, back)
+    ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, back)
     par = st.fib_par[f]
     ke = 0.0
     for c in ti.static(range(3)):
@@ -958,14 +962,14 @@ def fibre_kinetic(st: ti.template(), fw: ti.template(), f, t, dt, alpha, back: t
 
 
 @ti.func
-def fibre_body_force(st: ti.template(), fw: ti.template(), f, t, dt):
+def fibre_body_force(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt):
     """(body, force) that fibre f's free and driven nodes add to the rigid body its linked nodes follow:
     beta / n n_L (S_P + G) / (1 - qH) (Schur complement of the fibre's M*, G = sum_free r / (m + beta),
     S_P the driven nodes' accelerations; the matching inertia is in rb_par, see State._fibres)."""
     b = ti.cast(st.fib_par[f][3], ti.i32) - 1
     force = 0.0
     if b >= 0:
-        ids, n, m, r, fx = fibre_forces(st, fw, f, t, False)
+        ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, False)
         for c in ti.static(range(3)):
             if c == ti.cast(st.rb_par[b][2], ti.i32):
                 beta = st.fib_par[f][c]
@@ -991,21 +995,6 @@ def fibre_body_force(st: ti.template(), fw: ti.template(), f, t, dt):
 def element_forces_checked(st: ti.template(), scatter: ti.template(), e):
     if hex8.element_force(st, e, scatter) <= 0.0:
         st.bad_element[0] = e
-
-
-@ti.func
-def all_element_forces(st: ti.template(), scatter: ti.template()):
-    """Every element's internal forces added to st.f: in element order (scatter: serial loops, GPU
-    atomics), or slab by slab, the even slabs and then the odd ones in parallel (see element_slabs)."""
-    if ti.static(scatter):
-        for e in range(st.conn.shape[0]):
-            element_forces_checked(st, scatter, e)
-    else:
-        for parity in ti.static(range(2)):
-            for j in range((st.slab_ptr.shape[0] - parity) // 2):
-                s = 2 * j + parity
-                for k in range(st.slab_ptr[s], st.slab_ptr[s + 1]):
-                    element_forces_checked(st, scatter, st.slab_elem[k])
 
 
 @ti.func
@@ -1037,75 +1026,78 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), counts: ti.t
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
-        all_element_forces(st, scatter)
+        for e in range(st.conn.shape[0]):
+            element_forces_checked(st, scatter, e)
         if (step0 + s) % search_every == 0:
             contact_search(st)
         for k in range(st.sl_node.shape[0]):
             contact_force(st, k, dt, 1)
-        bodies_step(st, fw, t, dt, alpha)
+        bodies_step(st, scatter, fw, t, dt, alpha)
         for f in range(st.fib.shape[0]):
-            fibre_update(st, fw, f, t, dt, alpha)
+            fibre_update(st, scatter, fw, f, t, dt, alpha)
 
 
 @ti.kernel
 def _forces_parallel(st: Pack, scatter: ti.template(), dt: ti.f64, commit: ti.i32):
-    all_element_forces(st, scatter)
+    for e in range(st.conn.shape[0]):
+        element_forces_checked(st, scatter, e)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, commit)
 
 
 @ti.kernel
-def _contact_gaps(st: Pack):
+def _contact_gaps(st: Pack, scatter: ti.template()):
     for k in range(st.sl_node.shape[0]):
         contact_gap(st, k)
 
 
 @ti.kernel
-def _search_parallel(st: Pack):
+def _search_parallel(st: Pack, scatter: ti.template()):
     contact_search(st)
 
 
 @ti.kernel
-def _bodies_parallel(st: Pack, fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
-    bodies_step(st, fw, t, dt, alpha)
+def _bodies_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+    bodies_step(st, scatter, fw, t, dt, alpha)
 
 
 @ti.kernel
-def _update_parallel(st: Pack, fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _update_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
     for f in range(st.fib.shape[0]):
-        fibre_update(st, fw, f, t, dt, alpha)
+        fibre_update(st, scatter, fw, f, t, dt, alpha)
 
 
 @ti.kernel
 def _internal_forces(st: Pack, scatter: ti.template(), dt: ti.f64):
-    all_element_forces(st, scatter)
+    for e in range(st.conn.shape[0]):
+        hex8.element_force(st, e, scatter)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, 0)
     for i in range(st.x.shape[0]):
-        st.f[i] = node_force(st, i)
+        st.f[i] = node_force(st, scatter, i)
 
 
 @ti.kernel
-def _clear_forces(st: Pack):
+def _clear_forces(st: Pack, scatter: ti.template()):
     """Zero the nodal force buffer (ndarray.fill would build a new kernel at every call, ~10 ms)."""
     for i in range(st.f.shape[0]):
         st.f[i] = ti.Vector.zero(ti.f64, 3)
 
 
 @ti.kernel
-def _node_external(st: Pack, t: ti.f64):
+def _node_external(st: Pack, scatter: ti.template(), t: ti.f64):
     for i in range(st.x.shape[0]):
         st.f[i] = external_force(st, i, t)
 
 
 @ti.kernel
-def _half_step_back(st: Pack, fw: ti.template(), t: ti.f64, dt: ti.f64):
+def _half_step_back(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64):
     for f in range(st.fib.shape[0]):
-        fibre_kinetic(st, fw, f, t, dt, 0.0, True)
+        fibre_kinetic(st, scatter, fw, f, t, dt, 0.0, True)
 
 
 @ti.kernel
-def _eval_elements(st: Pack):
+def _eval_elements(st: Pack, scatter: ti.template()):
     for e in range(st.conn.shape[0]):
         wi, wh, sig = hex8.element_energy(st, e)
         st.w_el[e], st.sigma[e] = ti.Vector([wi, wh]), sig
@@ -1118,8 +1110,8 @@ def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: 
     kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
-    all_element_forces(st, scatter)
     for e in range(st.conn.shape[0]):
+        hex8.element_force(st, e, scatter)
         wi, wh, sig = hex8.element_energy(st, e)
         st.sums[1] += wi
         st.sums[2] += wh
@@ -1128,11 +1120,11 @@ def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: 
         st.sums[8] += contact_energy(st, k)
         st.sums[9] += st.sl_wfric[k]
         st.sums[10] += st.sl_wdamp[k]
-    body_forces(st, fw, t, dt, 0)   # before the node loop clears the assembly buffer
+    body_forces(st, scatter, fw, t, dt, 0)   # before the node loop clears the scatter buffer
     for f in range(st.fib.shape[0]):
-        st.sums[0] += fibre_kinetic(st, fw, f, t, dt, alpha, False)
+        st.sums[0] += fibre_kinetic(st, scatter, fw, f, t, dt, alpha, False)
     for i in range(st.x.shape[0]):
-        fint = node_force(st, i)
+        fint = node_force(st, scatter, i)
         mi = st.m[i]
         fext = external_force(st, i, t)
         for c in ti.static(range(3)):

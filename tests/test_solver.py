@@ -206,39 +206,9 @@ def test_prescribed_velocity_moves_the_set_exactly_and_balances_energy():
     assert abs(e["balance_error_J"]) < 0.01 * e["external_work_J"]
 
 
-@pytest.mark.parametrize("which", ["block", "skewed", "spring"])
-def test_element_slabs_of_one_parity_share_no_node(which):
-    """The parallel CPU loop adds element forces without atomics because slabs 0, 2, 4, ... (and 1, 3, ...)
-    share no node: every node's elements lie in one slab or two neighbouring ones; each element once."""
-    from taichi_leaf.solver import element_slabs
-
-    if which == "spring":
-        from taichi_leaf.spring import load_spring
-        from taichi_leaf.stages import spring_mesh
-        m = spring_mesh(load_spring("meshes/small_3leaf.toml"))
-        points, hexes = m.points, m.hexes
-    else:
-        m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
-        points, hexes = np.array(m.points, float), m.hexes
-        if which == "skewed":   # elements of unequal length along the slab axis, sheared
-            points[:, 0] = points[:, 0] ** 2 / 0.08 + 0.3 * points[:, 1]
-    ptr, elem = element_slabs(points, hexes)
-    assert np.array_equal(np.sort(elem), np.arange(len(hexes)))
-    slab = np.empty(len(hexes), int)
-    for k in range(len(ptr) - 1):
-        slab[elem[ptr[k]:ptr[k + 1]]] = k
-    lo = np.full(len(points), len(ptr), int)
-    hi = np.full(len(points), -1, int)
-    np.minimum.at(lo, hexes.ravel(), np.repeat(slab, 8))
-    np.maximum.at(hi, hexes.ravel(), np.repeat(slab, 8))
-    used = hi >= 0
-    assert (hi[used] - lo[used]).max() <= 1
-    assert len(ptr) - 1 >= 4      # enough slabs for two threads to share each parity
-
-
 def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block():
-    """The slab assembly of the parallel loop against the fused loop's element-order scatter: a 8x4x2
-    block, fixed end, tip load, 300 steps; displacements equal to round-off of the positions."""
+    """The parallel loop's assembly (per-element buffer gathered per node) against the fused loop's
+    element-order scatter: a 8x4x2 block, fixed end, tip load, 300 steps; equal to round-off."""
     m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
     bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
     u = {}
