@@ -232,13 +232,7 @@ def cmd_stand_sweep(args):
         a = b["amplitude_m"]
         print(f"  {name}: breaks loose at {'> range' if a is None else f'{1e3 * a:.3g} mm'}; smallest amplitude "
               f"{b['small_over_free']:.2f} x frictionless, {b['small_over_bonded']:.2f} x bonded")
-    try:
-        from .viz.stand_sweep import figure
-    except ImportError as e:
-        print(f"figure skipped: {e} (pip install 'taichi-leaf[viz]')")
-        return 0
-    print(f"figure: {figure(out)}")
-    return 0
+    return _figure("stand_sweep", "figure", out)
 
 
 def cmd_run(args):
