@@ -453,11 +453,9 @@ def _stand_run(text):
 
 def cmd_diagnose(args):
     """Diagnose a measured folder (experiment.toml + data.csv): the missing effect, calibrated, held out."""
-    from .diagnose import diagnose, load_experiment, road_message
+    from .diagnose import diagnose, load_experiment
 
     exp = load_experiment(args.measured)          # checked before any kernel runs
-    if exp.kind == "road":
-        raise ValueError(f"{exp.path}: {road_message()}")
     out_dir(args.out, args.overwrite, inputs=[args.measured])
     _init(args)
     r = diagnose(exp, args.out)
@@ -465,7 +463,8 @@ def cmd_diagnose(args):
     floor = f"{r['noise_floor']['nrmse']:.4f} ({r['noise_floor']['method']})" if r["noise_floor"] else "not estimated"
     print(f"effect: {r['effect']} {r['parameters']}; gap {r['gap_before']:.4f} -> {r['gap_after']:.4f} "
           f"(held out {r['gap_holdout_before']:.4f} -> {r['gap_holdout_after']:.4f}), noise floor {floor}; "
-          f"{fr['stand_runs']} stand runs, {fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
+          + (f"{fr['road_runs']} road runs, {fr['static_loads']} static loads" if exp.kind == "road" else
+             f"{fr['stand_runs']} stand runs") + f", {fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
     for line in (r["missing"], r["indistinct"] and "cannot separate " + " and ".join(r["indistinct"]["effects"])):
         if line:
             print(line)

@@ -81,22 +81,32 @@ def weighting_response(f, kind="k"):
         raise ValueError(f"kind {kind!r} unknown: choose one of {', '.join(WEIGHTINGS)}")
     p = WEIGHTINGS[kind]
     s = 2j * np.pi * np.asarray(f, dtype=float)
-    h = (high_pass(s, p["f1"]) * low_pass(s, p["f2"])
-         * a_v_transition(s, p["f3"], p["f4"], p["Q4"]))
+    h = band_limiting_response(f, kind) * a_v_transition(s, p["f3"], p["f4"], p["Q4"])
     if "f5" in p:
         h = h * upward_step(s, p["f5"], p["Q5"], p["f6"], p["Q6"])
     return h
 
 
-def weighted_signal(a, fs, kind="k"):
-    """Frequency-weighted acceleration: rFFT times the analogue weighting, inverse rFFT.
+def band_limiting_response(f, kind="k"):
+    """The band-limiting part Hh Hl of weighting ``kind`` alone (0.4 to 100 Hz), at f Hz: ISO 2631-1 Annex A."""
+    p = WEIGHTINGS[kind]
+    s = 2j * np.pi * np.asarray(f, dtype=float)
+    return high_pass(s, p["f1"]) * low_pass(s, p["f2"])
+
+
+def filtered_signal(a, fs, response):
+    """``a`` through the analogue frequency response ``response(f)``: rFFT times it, inverse rFFT.
 
     Exact for the analogue filter at any fs, treating the record as one period (steady
     state), so records should be long against the 0.4 Hz high-pass (a few seconds).
     """
     a = np.asarray(a, dtype=float)
-    spectrum = np.fft.rfft(a) * weighting_response(np.fft.rfftfreq(len(a), 1.0 / fs), kind)
-    return np.fft.irfft(spectrum, n=len(a))
+    return np.fft.irfft(np.fft.rfft(a) * response(np.fft.rfftfreq(len(a), 1.0 / fs)), n=len(a))
+
+
+def weighted_signal(a, fs, kind="k"):
+    """Frequency-weighted acceleration (``filtered_signal`` with the weighting): ISO 2631-1 Annex A."""
+    return filtered_signal(a, fs, lambda f: weighting_response(f, kind))
 
 
 def rms(a):

@@ -46,6 +46,7 @@ from the Jacobian; when the best two are within the margin, the stand run of [di
 them apart best; the answer checked on the held-out cycles. ``synthesize`` writes twin-experiment data.
 """
 
+import hashlib
 import json
 import math
 import os
@@ -58,31 +59,36 @@ from scipy import signal, stats
 from scipy.optimize import lsq_linear
 from scipy.stats import qmc
 
+from . import comfort
 from . import effects as fx
 from . import interrupt
 from .experiment import load_run, step_estimate
+from .study import ROAD_TABLES, road_settings
 from .files import read_toml, write_json
 from .io import read_csv, write_csv
 from .stages import SAMPLES_PER_CYCLE
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")
-DIAGNOSE_KEYS = {"candidates", "holdout_cycles", "bounds", "evidence", "design"}
+DIAGNOSE_KEYS = {"candidates", "holdout_cycles", "holdout_s", "bounds", "evidence", "design"}
+KIND_TABLES = {"stand": {"stand"}, "road": {"road", "mesh", "solver", "vehicle"}}    # a record's own tables
 EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", "noise", "seed"},
-         "diagnose": DIAGNOSE_KEYS}
+         "diagnose": DIAGNOSE_KEYS, **{t: ROAD_TABLES[t] for t in KIND_TABLES["road"]}}
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
 SIGNIFICANCE = 0.01      # a misfit above the noise floor is significant at this level (F test)
 METRIC = ("nrmse_force: RMS of the force residual / range of the measured force, over the window (pooled over "
           "the records, each by its own range)")
-ROAD_MESSAGE = "road diagnosis needs the vehicle coupling (issue #5), not available yet"
-ROAD_NOT_WIRED = ("road diagnosis: the vehicle coupling (taichi_leaf.vehicle.road_run) exists, but the diagnosis "
-                  "runs stand records only so far (road records: format checked, forward model not wired)")
-
-
-def road_message():
-    """Why a road record cannot be diagnosed (yet): the coupling is missing, or not wired to the diagnosis."""
-    from . import vehicle
-    return ROAD_NOT_WIRED if hasattr(vehicle, "road_run") else ROAD_MESSAGE
+ROAD_METRIC = ("nrms_road: RMS of the residual of the Wk-weighted seat and the band-limited (ISO 2631-1 Hh Hl, "
+               "0.4-100 Hz) body and axle accelerations, each / its measured RMS, over the window from [road] skip "
+               "(pooled over the channels and records)")
+ROAD_CHANNELS = ("acc_seat", "acc_body", "acc_axle")
+ROAD_OVERSAMPLE = 2      # the road runs sample the bodies at this multiple of the record's rate (anti-alias FIR)
+ROAD_FS = 500.0          # Hz, synthetic road records' default sample rate
+ROAD_MIN_S = 1.0         # vehicle.road_run compares at least 1 s
+ROAD_HOLDOUT = 0.25      # default share of a road record's compared window held out
+NOISE_BAND_HZ = 100.0    # the noise floor of a road record: its channels' content from here ...
+NOISE_BAND_TOP = 0.8     # ... to this share of the Nyquist frequency (below the anti-alias roll-off)
+NOISE_BAND_MIN_HZ = 20.0
 
 
 @dataclass
@@ -104,11 +110,24 @@ class Record:
 
     @property
     def base(self):
-        return fx.Variant(self.cfg["friction"], self.cfg["spring"].clearance, 0.0)
+        return fx.Variant(self.cfg["friction"], self.cfg["spring"].clearance, 0.0, vehicle=self.cfg.get("vehicle"))
 
     @property
     def duration(self):
+        if self.kind == "road":
+            return len(self.data["time_s"]) / self.fs
         return self.t_ramp + self.cfg["cycles"] / self.cfg["frequency"]
+
+    @property
+    def fs(self):
+        """The data's sample rate (Hz)."""
+        return 1.0 / float(np.median(np.diff(self.data["time_s"])))
+
+    @property
+    def skip(self):
+        """A road record: the start of its compared window (s from its first sample; default fade + 0.5 s)."""
+        c = self.cfg
+        return c["fade"] + 0.5 if c["skip"] is None else c["skip"]
 
     @property
     def name(self):
@@ -116,6 +135,9 @@ class Record:
 
     def excitation(self):
         c = self.cfg
+        if self.kind == "road":
+            return dict(road="measured (data road_m)", fade=c["fade"], skip=self.skip,
+                        duration_s=None if self.data is None else self.duration)
         return dict(amplitude=c["amplitude"], frequency=c["frequency"], cycles=c["cycles"], offset=c["offset"])
 
 
@@ -125,8 +147,9 @@ class Experiment:
 
     path: Path
     records: list
-    candidates: tuple = tuple(fx.EFFECTS)
+    candidates: tuple = fx.for_kind("stand")
     holdout_cycles: int = 1
+    holdout_s: float = None                         # road records: s at each record's end held out
     evidence: float = EVIDENCE
     bounds: dict = field(default_factory=dict)      # effect -> {param: (lo, hi)}, lo == hi: fixed
     design: list = None                             # [{amplitude, frequency, cycles, offset}] the user can run
@@ -162,12 +185,19 @@ def _toml_path(path):
     return toml
 
 
-def load_record(path, read_data=True, extra=EXTRA):
+def load_record(path, read_data=True, extra=EXTRA, road_run=False):
     """Parse and check one record: ``path`` is the folder (experiment.toml + data.csv) or the TOML.
-    Errors name the file and the field (table and key, CSV column and row)."""
+    ``road_run``: a road run file (its [road] a generated road: what ``synthesize`` reads) instead of a
+    record. Errors name the file and the field (table and key, CSV column and row)."""
     toml = _toml_path(path)
     cfg = load_run(toml, extra=extra, kinds=("stand", "road"))
     tab = cfg["tables"]
+    for kind, tables in KIND_TABLES.items():
+        for t in tables - KIND_TABLES[cfg["kind"]]:
+            if t in tab:
+                _fail(toml, f"[{t}]: a table of {kind} records, and this record's [run] kind is {cfg['kind']!r}")
+    if cfg["kind"] == "road":
+        cfg = road_settings(toml, cfg, measured=not road_run)
     ms = tab.get("measurement", {})
     rec = Record(toml, cfg)
     for key in ("sample_rate", "lowpass"):
@@ -220,10 +250,11 @@ def load_experiment(path, read_data=True):
         records.append(rec)
     first = records[0]
     for i, rec in enumerate(records[1:], 1):
-        for key, what in (("kind", "kind"), ("spring", "spring"), ("friction", "friction")):
+        road = ((("vehicle", "[vehicle]"), ("solver", "[solver]")) if rec.kind == first.kind == "road" else ())
+        for key, what in (("kind", "[run] kind"), ("spring", "[run] spring"), ("friction", "[run] friction"), *road):
             if repr(rec.cfg[key]) != repr(first.cfg[key]):
                 _fail(toml, f"[experiment] records[{i}] = {names[i]!r} cannot be combined with records[0] = "
-                            f"{names[0]!r}: [run] {what} differs ({rec.path}: {_short(rec.cfg[key])}, "
+                            f"{names[0]!r}: {what} differs ({rec.path}: {_short(rec.cfg[key])}, "
                             f"{first.path}: {_short(first.cfg[key])}); one experiment has one baseline model")
     return _with_diagnose(Experiment(toml, records), tables.get("diagnose", {}))
 
@@ -240,27 +271,65 @@ def _with_diagnose(exp, dg):
     for key in dg:
         if key not in DIAGNOSE_KEYS:
             _fail(toml, f"[diagnose] unknown key {key!r}; known: {', '.join(sorted(DIAGNOSE_KEYS))}")
-    if exp.kind != "stand":
-        return exp
-    cands = dg.get("candidates", list(fx.EFFECTS))
+    known = fx.for_kind(exp.kind)
+    cands = dg.get("candidates", list(known))
     if not isinstance(cands, list) or not cands or not all(isinstance(c, str) for c in cands):
         _fail(toml, f"[diagnose] candidates = {cands!r}: must be a non-empty list of effect names")
     for c in cands:
         if c not in fx.EFFECTS:
             _fail(toml, f"[diagnose] candidates: unknown effect {c!r}; known: {', '.join(fx.EFFECTS)}")
+        if c not in known:
+            _fail(toml, f"[diagnose] candidates: {c!r} applies to {', '.join(fx.effect(c).kinds)} records, this "
+                        f"experiment's are {exp.kind} records (theirs: {', '.join(known)})")
     exp.candidates = tuple(dict.fromkeys(cands))
-    least = min(r.cfg["cycles"] for r in exp.records)
-    hc = dg.get("holdout_cycles", 1)
-    if isinstance(hc, bool) or not isinstance(hc, int) or not 1 <= hc < least:
-        _fail(toml, f"[diagnose] holdout_cycles = {hc!r}: must be an integer in [1, [stand] cycles - 1 = "
-                    f"{least - 1}] (a cycle for the calibration, at least one held out, in every record)")
-    exp.holdout_cycles = hc
+    if exp.kind == "road":
+        _road_windows(toml, dg, exp)
+    else:
+        if "holdout_s" in dg:
+            _fail(toml, "[diagnose] holdout_s: a key of road records; stand records hold out cycles (holdout_cycles)")
+        least = min(r.cfg["cycles"] for r in exp.records)
+        hc = dg.get("holdout_cycles", 1)
+        if isinstance(hc, bool) or not isinstance(hc, int) or not 1 <= hc < least:
+            _fail(toml, f"[diagnose] holdout_cycles = {hc!r}: must be an integer in [1, [stand] cycles - 1 = "
+                        f"{least - 1}] (a cycle for the calibration, at least one held out, in every record)")
+        exp.holdout_cycles = hc
     if "evidence" in dg:
         exp.evidence = _positive(toml, "[diagnose] evidence", dg["evidence"], "BIC units")
     exp.bounds = _bounds(toml, dg.get("bounds", {}), exp)
     if "design" in dg:
+        if exp.kind == "road":
+            _fail(toml, "[diagnose.design]: the design proposes stand runs; road records have none")
         exp.design = _design(toml, dg["design"], exp)
     return exp
+
+
+def _road_windows(toml, dg, exp):
+    """Road records: holdout_s (default ROAD_HOLDOUT of the shortest compared window) leaves a calibration
+    window after [road] skip in every record; the records are long enough for a road run and sampled fast
+    enough for the noise band above the comfort band."""
+    if "holdout_cycles" in dg:
+        _fail(toml, "[diagnose] holdout_cycles: a key of stand records; road records hold out seconds (holdout_s)")
+    for rec in exp.records:
+        if rec.data is None:
+            return
+        if rec.duration < ROAD_MIN_S:
+            _fail(rec.data_path, f"column time_s: the record lasts {rec.duration:.4g} s; a road run needs at least "
+                                 f"{ROAD_MIN_S:g} s")
+        if not rec.cfg["fade"] < rec.skip < rec.duration:
+            _fail(rec.path, f"[road] skip = {rec.skip:g} s: must lie between [road] fade = {rec.cfg['fade']:g} s and "
+                            f"the record's end ({rec.duration:.4g} s)")
+        top = NOISE_BAND_TOP * rec.fs / 2
+        if top - NOISE_BAND_HZ < NOISE_BAND_MIN_HZ:
+            _fail(rec.data_path, f"column time_s: sampled at {rec.fs:.6g} Hz; the noise floor is estimated from "
+                                 f"{NOISE_BAND_HZ:g} Hz to {NOISE_BAND_TOP:g} x the Nyquist frequency and needs "
+                                 f"{NOISE_BAND_MIN_HZ:g} Hz of it: at least "
+                                 f"{2 * (NOISE_BAND_HZ + NOISE_BAND_MIN_HZ) / NOISE_BAND_TOP:g} Hz")
+    window = min(r.duration - r.skip for r in exp.records)
+    hold = dg.get("holdout_s", ROAD_HOLDOUT * window)
+    if isinstance(hold, bool) or not isinstance(hold, (int, float)) or not 0 < hold < 0.9 * window:
+        _fail(toml, f"[diagnose] holdout_s = {hold!r}: must be a number of s in (0, {0.9 * window:.4g}) (the "
+                    f"shortest record compares {window:.4g} s after [road] skip; most of it calibrates)")
+    exp.holdout_s = float(hold)
 
 
 def _bounds(toml, given, exp):
@@ -276,7 +345,7 @@ def _bounds(toml, given, exp):
                         f"({', '.join(exp.candidates)})")
     out = {}
     for name in exp.candidates:
-        b = fx.default_bounds(name, exp.cfg["spring"])
+        b = fx.default_bounds(name, exp.cfg["spring"], exp.base)
         table = given.get(name, {})
         if not isinstance(table, dict):
             _fail(toml, f"[diagnose.bounds] {name} = {table!r}: must be a table {{param = [lo, hi]}}")
@@ -395,13 +464,16 @@ class Models:
     spring, baseline friction and clearance) and their run counts; ``get`` reuses a model's cached runs."""
 
     def __init__(self):
-        self._models, self.preloads = {}, {}
-        self.stats = dict(preloads=0, stand_runs=0, requests=0, wall_s=0.0)
+        self._models, self.preloads, self.loaded = {}, {}, {}
+        self.stats = dict(preloads=0, stand_runs=0, static_loads=0, road_runs=0, requests=0, wall_s=0.0)
 
-    def get(self, rec, times):
-        key = model_key(rec, times)
+    def get(self, rec, times, road=None):
+        """The model of ``rec`` on ``times``: a StandModel, or a RoadModel driven by the record's road_m (or
+        by ``road``, a road.Road: what a synthetic record simulates)."""
+        key = model_key(rec, times, road)
         if key not in self._models:
-            self._models[key] = StandModel(rec, times, self)
+            self._models[key] = (StandModel(rec, times, self) if rec.kind == "stand" else
+                                 RoadModel(rec, times, self, road))
         return self._models[key]
 
 
@@ -476,6 +548,189 @@ class StandModel:
         return sensor(np.interp(ts, t, d), self.fs, lp), sensor(force, self.fs, lp)
 
 
+class RoadModel:
+    """Forward runs of one road record: the vehicle with the FE spring (``vehicle.static_load``,
+    ``vehicle.road_run``, the record's [vehicle], [mesh] and [solver]: fibre-scaled by default, as the study)
+    driven by the record's measured road_m (``road.MeasuredRoad``), faded in over [road] fade from the static
+    equilibrium: the record starts mid-drive, the model at rest, so the comparison starts at [road] skip. The
+    bodies are sampled at ROAD_OVERSAMPLE x the record's rate and the accelerations put on its times.
+
+    What a Variant's parameters redo (the pool's caches, shared by all models of the pool): the preload (stage
+    1, with the baseline friction) per clearance; the static load (stage 2) per (friction, clearance): relaxed
+    with the candidate's friction, the leaves keep the stick forces of loading; the road run (stage 3) per
+    (friction, clearance, vehicle, dashpot). The tyre, the damper and the dashpot (which acts between axle and
+    body, beside the damper) change only stage 3: the static load does not depend on them."""
+
+    def __init__(self, rec, times, pool=None, road=None):
+        from .road import MeasuredRoad
+
+        self.rec, self.cfg = rec, rec.cfg
+        self.pool = pool if pool is not None else Models()
+        self.stats = self.pool.stats
+        self.times = np.asarray(times, float)
+        self.fs = 1.0 / float(np.median(np.diff(self.times)))
+        # the road's time 0 on the record's clock: road_run's samples (mid-points of its oversampled intervals)
+        # then fall on the record's times (interpolating between them would filter the response)
+        self.t0 = 0.0 if road is not None else float(self.times[0]) - 0.5 / (self.fs * ROAD_OVERSAMPLE)
+        self.road = road if road is not None else MeasuredRoad(self.times, rec.data["road_m"], self.fs,
+                                                               speed=self.cfg["speed"], start=self.t0)
+        self._runs = {}
+
+    def preloaded(self, clearance):
+        from .stages import preload
+        c = round(float(clearance), 12)
+        key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(self.cfg["solver"]), c)
+        if key not in self.pool.preloads:
+            t0 = time.perf_counter()
+            self.pool.preloads[key] = preload(replace(self.cfg["spring"], clearance=c), friction=self.cfg["friction"],
+                                              solver=self.cfg["solver"])
+            self.stats["preloads"] += 1
+            self.stats["wall_s"] += time.perf_counter() - t0
+        return self.pool.preloads[key]
+
+    def loaded(self, friction, clearance):
+        from .vehicle import static_load
+        key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(self.cfg["solver"]),
+               round(float(clearance), 12), repr(self.cfg["vehicle"]), friction.mu_s, friction.mu_k, friction.gamma)
+        if key not in self.pool.loaded:
+            pre = self.preloaded(clearance)
+            t0 = time.perf_counter()
+            self.pool.loaded[key] = static_load(pre, self.cfg["vehicle"], friction=friction)
+            self.stats["static_loads"] += 1
+            self.stats["wall_s"] += time.perf_counter() - t0
+        return self.pool.loaded[key]
+
+    def signals(self, variant):
+        """The road run's signals (vehicle.SIGNAL_COLUMNS at the record's rate, time from the road's start) of
+        ``variant``, cached."""
+        from .vehicle import road_run
+        f = variant.friction
+        key = (f.mu_s, f.mu_k, f.gamma, round(float(variant.clearance), 12), repr(variant.vehicle),
+               float(variant.dashpot))
+        if key not in self._runs:
+            ld = self.loaded(f, variant.clearance)
+            v = variant.vehicle
+            veh = replace(v, suspension_damping_c=v.suspension_damping_c + variant.dashpot)   # both axle to body
+            t0 = time.perf_counter()
+            r = road_run(replace(ld, vehicle=veh), self.road, friction=f, fs=self.fs, oversample=ROAD_OVERSAMPLE,
+                         fade=self.cfg["fade"], t_skip=0.0, progress=False)
+            if r["status"] != "done":       # stopped by SIGINT / SIGTERM: a partial run must not enter the cache
+                interrupt.reraise()
+            self._runs[key] = r["signals"]
+            self.stats["road_runs"] += 1
+            self.stats["wall_s"] += time.perf_counter() - t0
+        return self._runs[key]
+
+    def channels(self, variant, filtered=True):
+        """{acc_seat, acc_body, acc_axle} on the record's times, as the sensors would record them
+        (``filtered``: through their low-pass)."""
+        self.stats["requests"] += 1
+        sig = self.signals(variant)
+        lp = self.rec.lowpass if filtered else None
+        return {c: sensor(np.interp(self.times, sig["time_s"] + self.t0, sig[c]), self.fs, lp) for c in ROAD_CHANNELS}
+
+
+def metric_response(channel):
+    """The frequency response the road metric compares ``channel`` through: Wk for the seat, the band
+    limiting Hh Hl (0.4-100 Hz) for body and axle: ISO 2631-1 Annex A."""
+    if channel == "acc_seat":
+        return lambda f: comfort.weighting_response(f, "k")
+    return comfort.band_limiting_response
+
+
+def road_windows(rec, holdout_s):
+    """(calibration, held-out) index arrays of a road record: from [road] skip to holdout_s before its end, and
+    the rest."""
+    t = rec.data["time_s"] - rec.data["time_s"][0]
+    t_hold = t[-1] - holdout_s
+    return np.where((t >= rec.skip) & (t < t_hold))[0], np.where(t >= t_hold)[0]
+
+
+class RoadProblem:
+    """``Problem`` of road records: the residual of every ROAD_CHANNELS channel through its ``metric_response``
+    (each window filtered on its own, as one period), divided by the measured filtered channel's RMS in the
+    calibration window, channel after channel, record after record."""
+
+    def __init__(self, exp, models):
+        self.exp, self.parts = exp, []
+        for rec in exp.records:
+            m = models.get(rec, rec.data["time_s"])
+            windows = road_windows(rec, exp.holdout_s)
+            measured = [{c: self.filtered(c, rec.data[c], w, m.fs) for c in ROAD_CHANNELS} for w in windows]
+            scale = {c: comfort.rms(measured[0][c]) for c in ROAD_CHANNELS}
+            self.parts.append((rec, m, windows, measured, scale))
+        self.n = sum(len(p[2][0]) for p in self.parts) * len(ROAD_CHANNELS)
+
+    @staticmethod
+    def filtered(channel, x, window, fs):
+        return comfort.filtered_signal(np.asarray(x)[window], fs, metric_response(channel))
+
+    def residual(self, variant, holdout=False):
+        out = []
+        for rec, m, windows, measured, scale in self.parts:
+            model = m.channels(variant)
+            k = int(holdout)
+            out += [(measured[k][c] - self.filtered(c, model[c], windows[k], m.fs)) / scale[c] for c in ROAD_CHANNELS]
+        return np.concatenate(out)
+
+
+def problem(exp, models):
+    """The calibration problem of an experiment: ``Problem`` (stand) or ``RoadProblem``."""
+    return RoadProblem(exp, models) if exp.kind == "road" else Problem(exp, models)
+
+
+def sensor_response(f, fc, fs):
+    """Frequency response of ``lowpass`` (1 without a low-pass) at f Hz (scipy.signal.sosfreqz)."""
+    if fc is None:
+        return np.ones(len(f), complex)
+    return signal.sosfreqz(signal.butter(2, fc, fs=fs, output="sos"), worN=f, fs=fs)[1]
+
+
+def road_noise_floor(prob):
+    """The measurement noise of road records in the gap's units, from the records alone. With repeated records
+    of one road (a road simulator replaying a profile: one model), the spread of their filtered channels about
+    their mean in the calibration window (an unbiased variance, n (m - 1) degrees of freedom per group of m),
+    each channel by the group's mean scale. Without, every channel's periodogram from NOISE_BAND_HZ to NOISE_BAND_TOP x Nyquist, above the comfort band where the vehicle's
+    response has died out, divided by the sensor low-pass |H|^2, is the white noise's level
+    (E|Y_k|^2 = n sigma^2 |H_k|^2); the filtered noise's variance in the calibration window is then sigma^2
+    times the mean |metric response x H|^2 over its DFT bins (Parseval), / the channel's scale^2. The
+    response's own content in the band makes it an upper bound. Returns dict(nrmse, method, dof, dof_eff,
+    rho, band_hz) (dof: 2 per periodogram bin: chi^2 with 2 degrees of freedom each)."""
+    groups = {}
+    for part in prob.parts:
+        groups.setdefault(id(part[1]), []).append(part)
+    repeats = [g for g in groups.values() if len(g) > 1]
+    if repeats:
+        ss, dof, lag = 0.0, 0, 0.0
+        for g in repeats:
+            for c in ROAD_CHANNELS:
+                X = np.array([p[3][0][c] for p in g]) / np.mean([p[4][c] for p in g])
+                dev = X - X.mean(axis=0)
+                ss += float((dev * dev).sum())
+                lag += float(sum(d[1:] @ d[:-1] for d in dev))
+                dof += dev.shape[1] * (len(g) - 1)
+        rho = float(np.clip(lag / ss, 0.0, 0.98))
+        return dict(nrmse=math.sqrt(ss / dof), method="repeats", dof=dof, dof_eff=dof * (1 - rho) / (1 + rho), rho=rho)
+    ss, n_tot, dof = 0.0, 0, 0
+    for rec, m, windows, measured, scale in prob.parts:
+        fs = m.fs
+        f = np.fft.rfftfreq(len(m.times), 1.0 / fs)
+        band = (f >= NOISE_BAND_HZ) & (f <= NOISE_BAND_TOP * fs / 2)
+        h2 = np.abs(sensor_response(f[band], rec.lowpass, fs)) ** 2
+        n_cal = len(windows[0])
+        fc = np.abs(np.fft.fftfreq(n_cal, 1.0 / fs))
+        gain = np.abs(sensor_response(fc, rec.lowpass, fs)) ** 2
+        for c in ROAD_CHANNELS:
+            y = rec.data[c] - np.mean(rec.data[c])
+            sigma2 = float(np.mean(np.abs(np.fft.rfft(y)[band]) ** 2 / h2)) / len(y)
+            var = sigma2 * float(np.mean(gain * np.abs(metric_response(c)(fc)) ** 2))
+            ss += n_cal * var / scale[c] ** 2
+            n_tot += n_cal
+            dof += 2 * int(band.sum())
+    return dict(nrmse=math.sqrt(ss / n_tot), method="spectrum", dof=dof, dof_eff=float(dof), rho=0.0,
+                band_hz=[NOISE_BAND_HZ, NOISE_BAND_TOP * prob.parts[0][1].fs / 2])
+
+
 def work_averaged_force(t, d, F, W, reversals, small=0.05):
     """The clamp force averaged over each sample interval, dW / dd (W the clamp's external work, integrated
     every time step: the force weighted by the clamp velocity), at the intervals' mid-times, back on the
@@ -493,11 +748,16 @@ def work_averaged_force(t, d, F, W, reversals, small=0.05):
     return np.interp(t, tm[ok], dW[ok] / dd[ok])
 
 
-def model_key(rec, times):
-    """What a StandModel's runs depend on: a model may serve another record only if this matches."""
+def model_key(rec, times, road=None):
+    """What a model's runs depend on: a model may serve another record only if this matches."""
     c = rec.cfg
+    grid = (rec.lowpass, len(times), float(times[0]), float(times[-1]))
+    if rec.kind == "road":
+        profile = repr(road) if road is not None else hashlib.sha256(np.asarray(rec.data["road_m"]).tobytes()).hexdigest()
+        return (repr(c["spring"]), repr(c["friction"]), repr(c["vehicle"]), repr(c["solver"]), c["fade"], profile,
+                *grid)
     return (repr(c["spring"]), repr(c["friction"]), c["amplitude"], c["frequency"], c["cycles"], c["offset"],
-            rec.t_ramp, rec.lowpass, len(times), float(times[0]), float(times[-1]))
+            rec.t_ramp, *grid)
 
 
 def design_record(rec, run):
@@ -730,7 +990,9 @@ def noise_floor(prob):
     freedom per group of m); without, the residual of each record about a periodic fit of its cycles after
     the first reversal (Fourier series to below Nyquist): the response's own non-periodic content (contact
     ringing) is in it, so it is an upper bound. Records are scaled by their ranges as in the gap. Returns
-    dict(nrmse, method, dof, dof_eff, rho) or None (too few samples)."""
+    dict(nrmse, method, dof, dof_eff, rho) or None (too few samples). Road records: ``road_noise_floor``."""
+    if prob.exp.kind == "road":
+        return road_noise_floor(prob)
     groups = {}
     for rec, m, idx, F, scale in prob.parts:
         groups.setdefault(id(m), []).append((rec, m, scale))
@@ -863,12 +1125,10 @@ def diagnose(measured, out=None, models=None, progress=print):
     report.md, comparison.csv and figures into ``out`` if given. ``models``: a Models pool to reuse (its
     cached runs). Returns the report dict."""
     exp = measured if isinstance(measured, Experiment) else load_experiment(measured)
-    if exp.kind == "road":
-        raise ValueError(f"{exp.path}: {road_message()}")
     t0 = time.perf_counter()
     models = models if models is not None else Models()
     stats0 = dict(models.stats)
-    prob = Problem(exp, models)
+    prob = problem(exp, models)
     r_base = prob.residual(exp.base)
     floor = noise_floor(prob)
     fit, steps = forward_selection(prob, exp, floor, progress)
@@ -901,15 +1161,7 @@ def diagnose(measured, out=None, models=None, progress=print):
     variant = variant_of(exp.base, fit["values"]) if fit else exp.base
     gap_hold_before = gap(prob.residual(exp.base, holdout=True))
     gap_hold_after = gap(prob.residual(variant, holdout=True))
-    rec, m = prob.parts[0][:2]
-    t_cal = rec.t_ramp + (rec.cfg["cycles"] - exp.holdout_cycles) / rec.cfg["frequency"]
-    comparison = _comparison(prob, exp.base, variant)
-    c0 = comparison["record"] == 0
-    tm, dm, Fm = comparison["time_s"][c0], comparison["displacement_m"][c0], comparison["force_measured_N"][c0]
-    f = rec.cfg["frequency"]
-    feats = dict(measured=features(tm, dm, Fm, f, t_cal),
-                 baseline=features(tm, *m.channels(exp.base), f, t_cal),
-                 corrected=features(tm, *m.channels(variant), f, t_cal))
+    comparison, feats, windows = (_road_extras if exp.kind == "road" else _stand_extras)(prob, exp, variant)
     runs = {k: models.stats[k] - stats0[k] for k in models.stats}
     names = [e["effect"] for e in effects]
     report = dict(
@@ -918,7 +1170,8 @@ def diagnose(measured, out=None, models=None, progress=print):
         effect=" + ".join(names) or "none", effects=effects, parameters=params,
         intervals={k: list(v) for k, v in ints.items()}, identified=ident,
         gap_before=gap(r_base), gap_after=gap(r_fit), gap_holdout_before=gap_hold_before,
-        gap_holdout_after=gap_hold_after, metric=METRIC, noise_floor=floor, misfit=left,
+        gap_holdout_after=gap_hold_after, metric=ROAD_METRIC if exp.kind == "road" else METRIC, noise_floor=floor,
+        misfit=left,
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
                  f"noise floor (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
         indistinct=indistinct,
@@ -928,14 +1181,67 @@ def diagnose(measured, out=None, models=None, progress=print):
                for s in steps],
         score="BIC = n_eff ln(SSE / n) + k ln(n_eff), lower is better", evidence=exp.evidence, n=prob.n,
         n_eff=n_eff, residual_rho=steps[-1]["rho"],
-        windows=dict(calibration_s=[float(rec.data["time_s"][0]), t_cal], calibration_cycles=rec.cfg["cycles"] -
-                     exp.holdout_cycles, holdout_cycles=exp.holdout_cycles),
-        features=feats, forward_runs=dict(stand_runs=runs["stand_runs"], preloads=runs["preloads"],
-                                          requests=runs["requests"], simulation_wall_s=runs["wall_s"]),
+        windows=windows, features=feats,
+        forward_runs=dict({k: v for k, v in runs.items() if k != "wall_s"}, simulation_wall_s=runs["wall_s"]),
         wall_s=time.perf_counter() - t0)
     if out is not None:
         write_report(report, out, comparison)
     return report
+
+
+def _stand_extras(prob, exp, variant):
+    """(comparison, features, windows) of the report of stand records."""
+    rec, m = prob.parts[0][:2]
+    t_cal = rec.t_ramp + (rec.cfg["cycles"] - exp.holdout_cycles) / rec.cfg["frequency"]
+    comparison = _comparison(prob, exp.base, variant)
+    c0 = comparison["record"] == 0
+    tm, dm, Fm = comparison["time_s"][c0], comparison["displacement_m"][c0], comparison["force_measured_N"][c0]
+    f = rec.cfg["frequency"]
+    feats = dict(measured=features(tm, dm, Fm, f, t_cal),
+                 baseline=features(tm, *m.channels(exp.base), f, t_cal),
+                 corrected=features(tm, *m.channels(variant), f, t_cal))
+    windows = dict(calibration_s=[float(rec.data["time_s"][0]), t_cal], calibration_cycles=rec.cfg["cycles"] -
+                   exp.holdout_cycles, holdout_cycles=exp.holdout_cycles)
+    return comparison, feats, windows
+
+
+def road_features(channels, window, fs):
+    """Comfort figures of road channels {acc_seat, acc_body, acc_axle} over ``window``: a_w of the seat (Wk),
+    RMS of body and axle (band-limited, as the metric), their ratio T (paper eq. (4)), and the seat's
+    one-third-octave band RMS from the lowest band the window resolves (comfort.third_octave_rms)."""
+    f = {c: RoadProblem.filtered(c, channels[c], window, fs) for c in ROAD_CHANNELS}
+    out = dict(a_w_seat_m_s2=comfort.rms(f["acc_seat"]), rms_body_m_s2=comfort.rms(f["acc_body"]),
+               rms_axle_m_s2=comfort.rms(f["acc_axle"]))
+    out["T_ratio"] = out["rms_body_m_s2"] / out["rms_axle_m_s2"]
+    f_lo = comfort.lowest_third_octave(len(window) / fs)
+    if f_lo < comfort.BAND_HZ[1]:
+        for centre, v in zip(*comfort.third_octave_rms(np.asarray(channels["acc_seat"])[window], fs, f_lo=f_lo)):
+            out[f"seat_{centre:g}Hz_m_s2"] = float(v)
+    return out
+
+
+def _road_extras(prob, exp, variant):
+    """(comparison, features, windows) of the report of road records: the channels measured, baseline and
+    corrected (sensor-filtered) of every record; the comfort figures of the first record's calibration window."""
+    cols = {k: [] for k in ("record", "time_s", "window")}
+    cols.update({f"{c}_{w}": [] for c in ROAD_CHANNELS for w in ("measured", "baseline", "corrected")})
+    for i, (rec, m, windows, measured, scale) in enumerate(prob.parts):
+        n = len(m.times)
+        cols["record"].append(np.full(n, float(i)))
+        cols["time_s"].append(m.times)
+        w = np.zeros(n)
+        w[windows[0]], w[windows[1]] = 1.0, 2.0
+        cols["window"].append(w)
+        for name, chans in (("measured", rec.data), ("baseline", m.channels(exp.base)), ("corrected", m.channels(variant))):
+            for c in ROAD_CHANNELS:
+                cols[f"{c}_{name}"].append(np.asarray(chans[c]))
+    rec, m, windows = prob.parts[0][:3]
+    feats = {name: road_features(chans, windows[0], m.fs) for name, chans in
+             (("measured", rec.data), ("baseline", m.channels(exp.base)), ("corrected", m.channels(variant)))}
+    t = rec.data["time_s"]
+    return ({k: np.concatenate(v) for k, v in cols.items()}, feats,
+            dict(calibration_s=[float(t[windows[0][0]]), float(t[windows[0][-1]])],
+                 holdout_s=[float(t[windows[1][0]]), float(t[windows[1][-1]])]))
 
 
 def _comparison(prob, base, variant):
@@ -960,14 +1266,20 @@ def write_report(report, out, comparison):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "report.json", report)
+    road = report["kind"] == "road"
     write_csv(out / "comparison.csv", comparison, header_comment="diagnosis: measured vs baseline vs corrected; "
-              "record = index in report.json records; holdout = 1 on the held-out cycles")
-    try:
-        from .viz.diagnosis import figures
-        figs = figures(out)
-    except ImportError as e:                      # matplotlib is an optional dependency ([viz])
-        figs = []
-        report["figures_skipped"] = str(e)
+              "record = index in report.json records; " + ("window = 1 calibration, 2 held out, 0 before [road] "
+                                                           "skip" if road else "holdout = 1 on the held-out cycles"))
+    figs = []
+    if road:
+        report["figures_skipped"] = "road records: no figures yet (comparison.csv has the channels)"
+    else:
+        try:
+            from .viz.diagnosis import figures
+            figs = figures(out)
+        except ImportError as e:                      # matplotlib is an optional dependency ([viz])
+            report["figures_skipped"] = str(e)
+    write_json(out / "report.json", report)
     (out / "report.md").write_text(report_markdown(report, [Path(p).name for p in figs]))
     return out
 
@@ -1009,9 +1321,11 @@ def report_markdown(r, figures=()):
               f"| corrected | {r['gap_after']:.4f} | {r['gap_holdout_after']:.4f} |", ""]
     if fl:
         mf = r["misfit"]
-        lines += [(f"Noise floor {fl['nrmse']:.4f} ({fl['method']}: "
-                   + ("spread of repeated records" if fl["method"] == "repeats" else
-                      "cycle-to-cycle spread, an upper bound: it holds the response's non-periodic content")
+        how = {"repeats": "spread of repeated records",
+               "cycles": "cycle-to-cycle spread, an upper bound: it holds the response's non-periodic content",
+               "spectrum": "the channels' content from {:g} to {:g} Hz, above the comfort band, as white noise "
+                           "through the sensor low-pass; an upper bound".format(*fl.get("band_hz", (0, 0)))}
+        lines += [(f"Noise floor {fl['nrmse']:.4f} ({fl['method']}: " + how[fl["method"]]
                    + f", {fl['dof']} degrees of freedom, {fl['dof_eff']:.0f} effective); misfit left "
                    f"{mf['ratio']:.2f} x the floor ({'significant' if mf['significant'] else 'not significant'}, "
                    f"critical {mf['critical_ratio']:.2f} x at 1 %)."), ""]
@@ -1033,7 +1347,9 @@ def report_markdown(r, figures=()):
     lines += [f"| {k} | {f['measured'][k]:.4g} | {f['baseline'][k]:.4g} | {f['corrected'][k]:.4g} |"
               for k in f["measured"]]
     fr = r["forward_runs"]
-    lines += ["", (f"Forward runs: {fr['stand_runs']} stand runs and {fr['preloads']} preloads simulated "
+    runs = (f"{fr['road_runs']} road runs, {fr['static_loads']} static loads" if r["kind"] == "road" else
+            f"{fr['stand_runs']} stand runs")
+    lines += ["", (f"Forward runs: {runs} and {fr['preloads']} preloads simulated "
                    f"({fr['requests']} requested, the rest from the cache), {fr['simulation_wall_s']:.0f} s; "
                    f"diagnosis {r['wall_s']:.0f} s."), ""]
     lines += [f"![{Path(p).stem}]({p})" for p in figures]
@@ -1085,10 +1401,12 @@ def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_r
     per run an experiment of records out/rI_J/ (run I, repeat J, seeds seed, seed + 1, ...) listed by
     out/experiment.toml. out/truth.json says what was hidden (never read by diagnose), with the noise in
     the gap's units (noise_nrmse: RMS of the low-passed noise / range of the recorded force, pooled).
+    A road run file (kind 'road', ``study.load_road_run``'s format) gives one road record (``_synth_road``).
     Returns (out, Models)."""
-    rec = load_record(run_file, read_data=False)
-    if rec.kind != "stand":
-        raise ValueError(f"{rec.path}: synthetic data for kind {rec.kind!r}: {road_message()}")
+    rec = load_record(run_file, read_data=False, road_run=True)
+    if rec.kind == "road" and runs is not None:
+        raise ValueError(f"{rec.path}: a road run file gives records of its road (stand runs are for stand run "
+                         f"files)")
     if noise is None or not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise = {noise!r}: must be >= 0 (fraction of the channel's range)")
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
@@ -1097,7 +1415,10 @@ def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_r
     variant = rec.base
     for name, params in effects.items():
         variant = fx.apply(name, params, variant)
-        b = fx.default_bounds(name, rec.cfg["spring"])
+        if rec.kind not in fx.effect(name).kinds:
+            raise ValueError(f"effect {name}: applies to {', '.join(fx.effect(name).kinds)} records, {rec.path} is "
+                             f"a {rec.kind} run file")
+        b = fx.default_bounds(name, rec.cfg["spring"], rec.base)
         for k, v in params.items():
             if not b[k][0] <= v <= b[k][1]:
                 raise ValueError(f"effect {name}: {k} = {v!r} outside its bounds [{b[k][0]:g}, {b[k][1]:g}]")
@@ -1105,6 +1426,11 @@ def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_r
     models = models if models is not None else Models()
     out = Path(out)
     truth = dict(effects=effects, noise=noise, lowpass=rec.lowpass, seed=seed)
+    if rec.kind == "road":
+        truth.update(_synth_road(rec, out, variant, effects, noise, sample_rate or rec.sample_rate or ROAD_FS, seed,
+                                 models, repeats))
+        write_json(out / "truth.json", truth)
+        return out, models
     if runs is None and repeats == 1:
         fs = sample_rate or rec.sample_rate or 50.0 * rec.cfg["frequency"]
         truth["noise_nrmse"] = _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diagnose=True)
@@ -1139,11 +1465,7 @@ def _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diag
     dn, Fn, Fc = sensor(dn, fs, rec.lowpass), sensor(Fn, fs, rec.lowpass), sensor(F, fs, rec.lowpass)
     out.mkdir(parents=True, exist_ok=True)
     tab = rec.cfg["tables"]
-    run = dict(tab["run"])
-    run["spring"] = os.path.relpath((rec.path.parent / run["spring"]).resolve(), out.resolve())
-    run.pop("out", None)
-    if "state" in run:
-        run["state"] = os.path.relpath((rec.path.parent / run["state"]).resolve(), out.resolve())
+    run = _relative_run(tab, rec.path, out)
     meas = {"data": "data.csv", "sample_rate": fs, "noise": float(noise), "seed": int(seed)}
     if rec.lowpass is not None:
         meas["lowpass"] = float(rec.lowpass)
@@ -1156,3 +1478,68 @@ def _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diag
                              f"low-pass {rec.lowpass} Hz, seed {seed}")
     sel = times[: len(Fn)] >= rec.t_ramp
     return float(np.sqrt(np.mean((Fn - Fc)[sel] ** 2)) / np.ptp(Fn))
+
+
+def _relative_run(tab, src, out):
+    """The [run] table of a synthetic record in ``out``: the run file's (at ``src``), its paths relative to out."""
+    run = dict(tab["run"])
+    run["spring"] = os.path.relpath((src.parent / run["spring"]).resolve(), out.resolve())
+    run.pop("out", None)
+    if "state" in run:
+        run["state"] = os.path.relpath((src.parent / run["state"]).resolve(), out.resolve())
+    return run
+
+
+def _synth_road(rec, out, variant, effects, noise, fs, seed, models, repeats=1):
+    """Synthetic road records of a road run file: the drive starts [road] skip s before the record (its fade-in
+    and settling happen before the first sample, as on a real road, whose record starts mid-drive), on an ISO
+    road of [road] duration + skip s; the record is the last [road] duration s, sampled at ``fs``: road_m (exact: the profile's own noise is not modelled) and the
+    accelerations with white noise of std ``noise`` x each channel's RMS, then the sensor low-pass. One
+    record in ``out``, or with ``repeats`` an experiment of records out/rJ (the same drive replayed, noise
+    seeds seed, seed + 1, ...). Returns truth's road items: noise_nrmse (the low-passed noise through the
+    metric over the diagnosis' calibration windows, in the gap's units, pooled) and records."""
+    cfg, tab = rec.cfg, rec.cfg["tables"]
+    lead = round(rec.skip * fs) / fs            # whole samples: the record's times on the model's grid
+    road = replace(cfg["road"], duration=cfg["road"].duration + lead)
+    sig = models.get(rec, np.arange(int(round(road.duration * fs))) / fs, road=road).signals(variant)
+    keep = sig["time_s"] >= lead
+    sig = {k: v[keep] - (lead if k == "time_s" else 0.0) for k, v in sig.items()}
+    out.mkdir(parents=True, exist_ok=True)
+    meas = {"data": "data.csv", "sample_rate": fs}
+    if rec.lowpass is not None:
+        meas["lowpass"] = float(rec.lowpass)
+    road_tab = {"speed": cfg["speed"], "fade": cfg["fade"], "skip": rec.skip}
+    names = [""] if repeats == 1 else [f"r{j}" for j in range(repeats)]
+    noises = []
+    for j, name in enumerate(names):
+        rng = np.random.default_rng(seed + j)
+        cols, e = {"time_s": sig["time_s"], "road_m": sig["road_m"]}, {}
+        for c in ROAD_CHANNELS:
+            a = sig[c]
+            n = rng.normal(0.0, noise * comfort.rms(a), len(a)) if noise > 0 else np.zeros(len(a))
+            cols[c], e[c] = sensor(a + n, fs, rec.lowpass), sensor(n, fs, rec.lowpass)
+        noises.append((e, cols))
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        tables = {"run": _relative_run(tab, rec.path, folder), "road": road_tab,
+                  **{k: tab[k] for k in ("mesh", "solver", "vehicle") if k in tab},
+                  "measurement": {**meas, "noise": float(noise), "seed": int(seed + j)}}
+        if "diagnose" in tab and repeats == 1:
+            tables["diagnose"] = tab["diagnose"]
+        (folder / "experiment.toml").write_text(f"# synthetic road measurement from {rec.path}\n" + _toml(tables))
+        write_csv(folder / "data.csv", {k: cols[k] for k in ROAD_COLUMNS},
+                  header_comment=f"synthetic road measurement: {effects or 'baseline'}, noise {noise}, low-pass "
+                                 f"{rec.lowpass} Hz, seed {seed + j}, from {lead:g} s after the drive's start")
+    if repeats > 1:
+        tables = {"experiment": {"records": names}}
+        if "diagnose" in tab:
+            tables["diagnose"] = tab["diagnose"]
+        (out / "experiment.toml").write_text(f"# synthetic road experiment from {rec.path}\n" + _toml(tables))
+    exp = load_experiment(out)          # the diagnosis' windows and metric: the noise in the gap's units
+    ss, n = 0.0, 0
+    for r, (e, cols) in zip(exp.records, noises):
+        cal = road_windows(r, exp.holdout_s)[0]
+        ss += sum(float(np.sum((RoadProblem.filtered(c, e[c], cal, fs)
+                                / comfort.rms(RoadProblem.filtered(c, cols[c], cal, fs))) ** 2)) for c in ROAD_CHANNELS)
+        n += len(cal) * len(ROAD_CHANNELS)
+    return dict(noise_nrmse=math.sqrt(ss / n), records=names, lead_s=lead)

@@ -1,15 +1,23 @@
 """Effect library of the diagnosis (``taichi_leaf.diagnose``): physical effects that can be switched on in
-the stand model, each with its parameters and their bounds.
+the stand or road model, each with its parameters, their bounds and the record kinds it applies to.
 
-A forward run takes a ``Variant``: the interleaf friction law, the spring's leaf clearance and a linear
-dashpot in parallel with the spring. ``apply`` switches an effect on over a baseline Variant;
-``baseline_values`` reads an effect's parameters off the baseline (they must lie within the bounds).
+A forward run takes a ``Variant``: the interleaf friction law, the spring's leaf clearance, a linear
+dashpot in parallel with the spring and, for road records, the vehicle (``linear_model.Vehicle``).
+``apply`` switches an effect on over a baseline Variant; ``baseline_values`` reads an effect's parameters
+off the baseline (they must lie within the bounds).
 
 * ``interleaf_friction``: Coulomb friction between the leaves, one mu (mu_s = mu_k);
 * ``static_kinetic_friction``: mu_s, mu_k and the decay gamma of the paper's eq. (2);
 * ``leaf_clearance``: ``Spring.clearance`` (``spring.free_leaves``): the lower leaves' tips lowered, apart
   until the spring is loaded; the only effect that changes the mesh (its own preload per value);
-* ``viscous_damping``: a linear dashpot between clamp and eyes, in parallel with the spring, F = c v.
+* ``viscous_damping``: a linear dashpot between clamp and eyes, in parallel with the spring, F = c v (on the
+  road: between axle and body, where the suspension damper acts too: the two add up);
+* ``tyre_stiffness`` (road): the tyre's radial stiffness k_t (``Vehicle.tyre_radial_stiffness_kt``);
+* ``suspension_damping`` (road): the suspension damper rate c_susp (``Vehicle.suspension_damping_c``).
+
+What a parameter change redoes in a road forward run (``diagnose.RoadModel``): friction the static load (stage 2,
+relaxed with that friction) and the road run, the clearance all three stages (its own preload), the
+dashpot and the vehicle's parameters only the road run (stage 3: the static load does not depend on them).
 """
 
 from dataclasses import dataclass, replace
@@ -35,6 +43,8 @@ class Effect:
     doc: str
     params: tuple
     geometry: bool = False      # changes the mesh: every value needs its own preload
+    kinds: tuple = ("stand", "road")    # record kinds whose model has it
+    vehicle_field: str = None   # the Vehicle field it sets (its one parameter); default bounds x0.5 .. x2
 
 
 @dataclass(frozen=True)
@@ -44,6 +54,7 @@ class Variant:
     friction: Friction
     clearance: float = 0.0
     dashpot: float = 0.0
+    vehicle: object = None      # linear_model.Vehicle of a road record's model (None: stand)
 
 
 FRICTION_LAWS = ("interleaf_friction", "static_kinetic_friction")     # one replaces the other in a model
@@ -59,7 +70,14 @@ EFFECTS = {e.name: e for e in (
            (Param("clearance", "m", 0.0, 0.005, 1e-4, "Spring.clearance"),), geometry=True),
     Effect("viscous_damping", "linear viscous dashpot in parallel with the spring, F = c v",
            (Param("c", "N s/m", 0.0, 1e6, 1.0, "dashpot coefficient"),)),
+    Effect("tyre_stiffness", "the tyre's radial stiffness differs from the vehicle's",
+           (Param("k_t", "N/m", 0.0, 0.0, 0.0, "Vehicle.tyre_radial_stiffness_kt"),), kinds=("road",),
+           vehicle_field="tyre_radial_stiffness_kt"),
+    Effect("suspension_damping", "the suspension damper's rate differs from the vehicle's",
+           (Param("c_susp", "N s/m", 0.0, 0.0, 0.0, "Vehicle.suspension_damping_c"),), kinds=("road",),
+           vehicle_field="suspension_damping_c"),
 )}
+VEHICLE_RANGE = (0.5, 2.0)      # default bounds of a vehicle parameter: these multiples of the baseline's
 
 
 def effect(name):
@@ -69,10 +87,19 @@ def effect(name):
     return EFFECTS[name]
 
 
-def default_bounds(name, spring):
+def for_kind(kind):
+    """The names of the effects a record of ``kind`` can be diagnosed with (the default candidates)."""
+    return tuple(n for n, e in EFFECTS.items() if kind in e.kinds)
+
+
+def default_bounds(name, spring, base=None):
     """Default bounds {param: (lo, hi)}; the clearance stays below 90 % of the smallest lower-leaf arc height
-    (``Spring`` refuses a clearance above it)."""
-    out = {p.name: (p.lo, p.hi) for p in effect(name).params}
+    (``Spring`` refuses a clearance above it); a vehicle parameter VEHICLE_RANGE x the baseline Variant's."""
+    e = effect(name)
+    if e.vehicle_field:
+        v = getattr(base.vehicle, e.vehicle_field)
+        return {e.params[0].name: (VEHICLE_RANGE[0] * v, VEHICLE_RANGE[1] * v)}
+    out = {p.name: (p.lo, p.hi) for p in e.params}
     if name == "leaf_clearance" and len(spring.leaves) > 1:
         out["clearance"] = (0.0, min(out["clearance"][1], 0.9 * min(l.arc_height for l in spring.leaves[1:])))
     return out
@@ -80,7 +107,9 @@ def default_bounds(name, spring):
 
 def baseline_values(name, base):
     """The effect's parameters as the baseline Variant has them (the effect 'off')."""
-    f = base.friction
+    f, e = base.friction, effect(name)
+    if e.vehicle_field:
+        return {e.params[0].name: getattr(base.vehicle, e.vehicle_field)}
     return {"interleaf_friction": {"mu": f.mu_k},
             "static_kinetic_friction": {"mu_s": f.mu_s, "mu_k": f.mu_k, "gamma": f.gamma},
             "leaf_clearance": {"clearance": base.clearance},
@@ -93,6 +122,9 @@ def apply(name, values, base):
     if set(values) != want:
         raise ValueError(f"effect {name!r} takes parameters {', '.join(sorted(want))}, got {', '.join(sorted(values))}")
     v = {k: float(x) for k, x in values.items()}
+    field_ = effect(name).vehicle_field
+    if field_:
+        return replace(base, vehicle=replace(base.vehicle, **{field_: v[effect(name).params[0].name]}))
     if name == "interleaf_friction":
         return replace(base, friction=Friction(v["mu"], v["mu"], 0.0, name="interleaf_friction"))
     if name == "static_kinetic_friction":

@@ -7,6 +7,7 @@ Omega in rad/m, spatial frequency n = Omega / (2 pi) in cycles/m.
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from .comfort import read_time_series_csv
 from .io import write_csv
@@ -123,6 +124,35 @@ class Road:
         """Vertical road velocity d(road_m)/dt in m/s at the samples: the harmonic sum differentiated."""
         f = np.fft.rfftfreq(self.n_samples, 1.0 / self.fs)
         return np.fft.irfft(2j * np.pi * f * self._spectrum(), n=self.n_samples)
+
+
+@dataclass(frozen=True, eq=False)
+class MeasuredRoad:
+    """A measured road profile road_m (m) at uniform times time_s (s), e.g. a road record's columns, with the
+    interface of ``Road`` that ``vehicle.road_run`` uses: ``profile()`` on a grid of ``fs`` from ``start``
+    (its time 0; default the first sample), ``duration`` (samples / their rate, as ``Road``), ``road_class``
+    'measured'. Between the samples a cubic spline (scipy.interpolate.CubicSpline, not-a-knot; before the
+    first sample its extrapolation): the tyre damper sees the profile's slope, which a piecewise-linear table
+    would make a staircase at the record's rate."""
+
+    time_s: np.ndarray
+    road_m: np.ndarray
+    fs: float
+    speed: float = None          # m/s, informative
+    start: float = None          # s on the record's clock: the profile's time 0
+    road_class: str = "measured"
+    seed: int = None
+
+    @property
+    def duration(self):
+        return len(self.time_s) * float(np.median(np.diff(self.time_s)))
+
+    def profile(self):
+        """(time_s from ``start``, x_m = speed t (NaN if the speed is unknown), road_m) at ``fs``."""
+        t = np.arange(int(round(self.duration * self.fs))) / self.fs
+        start = self.time_s[0] if self.start is None else self.start
+        z = CubicSpline(self.time_s, self.road_m)(t + start)
+        return t, t * (np.nan if self.speed is None else self.speed), z
 
 
 def road_profile(road_class="A", speed=20.0, duration=20.0, fs=1000.0, seed=0):

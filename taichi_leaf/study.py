@@ -76,24 +76,40 @@ def remesh(spring, mesh, where="[mesh]"):
     return dataclasses.replace(spring, **{_MESH_FIELDS[k]: v for k, v in mesh.items()})
 
 
+ROAD_TABLES = {"road": ROAD_KEYS, "mesh": set(_MESH_FIELDS), "solver": {"mass_scaling_dt", "fibre_scaling_dt"},
+               "vehicle": {f.name for f in dataclasses.fields(Vehicle)}, "stress": {"hot_spots"}}
+MEASURED_ROAD_KEYS = {"speed", "fade", "skip"}     # a road record's [road]: its road is its data
+
+
 def load_road_run(path):
     """Read and check a road run file (module docstring); errors name the file and key."""
-    from .experiment import integer, load_run, number
+    from .experiment import load_run
 
     path = Path(path)
-    cfg = load_run(path, extra={"road": ROAD_KEYS, "mesh": set(_MESH_FIELDS),
-                                "solver": {"mass_scaling_dt", "fibre_scaling_dt"},
-                                "vehicle": {f.name for f in dataclasses.fields(Vehicle)},
-                                "stress": {"hot_spots"}}, kinds=("road",))
+    cfg = load_run(path, extra=ROAD_TABLES, kinds=("road",))
+    return road_settings(path, cfg)
+
+
+def road_settings(path, cfg, measured=False):
+    """The road tables of a run file (``experiment.load_run``'s cfg of kind 'road'): cfg with road (a Road;
+    ``measured``: None, the road being a record's road_m column and [road] only MEASURED_ROAD_KEYS), fade,
+    skip, speed, vehicle, spring (remeshed), solver, hot_spots. Errors name the file and key."""
+    from .experiment import integer, number
+
     tables = cfg["tables"]
-    road = tables.get("road") or _fail(path, "missing table [road]")
+    road = tables.get("road", {}) if measured else tables.get("road") or _fail(path, "missing table [road]")
+    if measured and set(road) - MEASURED_ROAD_KEYS:
+        _fail(path, f"[road] {sorted(set(road) - MEASURED_ROAD_KEYS)[0]!r}: a road record's road is its data's "
+                    f"road_m column; its [road] has only {', '.join(sorted(MEASURED_ROAD_KEYS))}")
     speed = number(path, "[road] speed", road.get("speed", SPEED), "m/s", positive=True)
-    duration = number(path, "[road] duration", road.get("duration", 20.0), "s", positive=True)
-    seed = integer(path, "[road] seed", road.get("seed", 1), 0)
-    try:
-        r = Road(road.get("class", "A"), speed, duration, seed)
-    except (TypeError, ValueError) as e:
-        _fail(path, f"[road]: {e}")
+    r = None
+    if not measured:
+        duration = number(path, "[road] duration", road.get("duration", 20.0), "s", positive=True)
+        seed = integer(path, "[road] seed", road.get("seed", 1), 0)
+        try:
+            r = Road(road.get("class", "A"), speed, duration, seed)
+        except (TypeError, ValueError) as e:
+            _fail(path, f"[road]: {e}")
     fade = number(path, "[road] fade", road.get("fade", 0.5), "s", nonnegative=True)
     skip = road.get("skip")
     if skip is not None:
@@ -108,7 +124,8 @@ def load_road_run(path):
     if not isinstance(spots, list):
         _fail(path, f"[stress] hot_spots = {spots!r}: must be a list of element numbers")
     spots = [integer(path, f"[stress] hot_spots[{k}]", e, 0) for k, e in enumerate(spots)]
-    return dict(cfg, road=r, fade=fade, skip=skip, vehicle=vehicle, spring=spring, solver=solver, hot_spots=spots)
+    return dict(cfg, road=r, fade=fade, skip=skip, speed=speed, vehicle=vehicle, spring=spring, solver=solver,
+                hot_spots=spots)
 
 
 def run_scaling(tables):

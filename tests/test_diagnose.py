@@ -11,9 +11,7 @@ tests/test_diagnose_twins.py). ``-s`` prints
 the figures.
 """
 
-import importlib
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +93,7 @@ def test_report_files_and_format(twins):
     for key in ("effect", "parameters", "gap_before", "gap_after", "gap_holdout_after", "metric", "candidates"):
         assert key in saved
     assert {"effect", "parameters", "gap_after", "score"} <= set(saved["candidates"][0])
-    assert {c["effect"] for c in saved["candidates"]} == set(dg.fx.EFFECTS)
+    assert {c["effect"] for c in saved["candidates"]} == set(dg.fx.for_kind("stand"))
     assert "interleaf_friction" in (out / "report.md").read_text()
     for fig in ("loops.png", "residuals.png", "ranking.png"):
         assert (out / fig).stat().st_size > 10_000
@@ -169,12 +167,9 @@ def test_missing_or_malformed_experiment_and_road_kind(tmp_path):
     d = _folder(tmp_path, toml=f'[run]\nkind = "road"\nspring = "{MESHES / "diagnose_small.toml"}"\n',
                 columns=lambda c: {"time_s": c["time_s"], "road_m": 0 * c["time_s"], "acc_axle": 0 * c["time_s"],
                                    "acc_body": 0 * c["time_s"], "acc_seat": 0 * c["time_s"]})
-    assert dg.load_experiment(d).kind == "road"              # the format accepts road records
-    why = dg.road_message()          # the coupling missing, or there but not wired to the diagnosis
-    assert why == (dg.ROAD_NOT_WIRED if hasattr(importlib.import_module("taichi_leaf.vehicle"), "road_run")
-                   else dg.ROAD_MESSAGE)
-    with pytest.raises(ValueError, match=re.escape(why)):
-        dg.diagnose(d)
+    assert dg.load_experiment(d, read_data=False).kind == "road"     # the format accepts road records
+    with pytest.raises(ValueError, match=r"data.csv: column time_s: the record lasts 0.053 s; a road run needs"):
+        dg.diagnose(d)              # (road records: tests/test_diagnose_road.py)
     assert main(["diagnose", str(d), "--out", str(tmp_path / "o")]) == 2
     with pytest.raises(ValueError, match="unknown effect 'dry_friction'"):
         dg.synthesize(RUN, tmp_path / "s", {"dry_friction": {}})
