@@ -3,6 +3,11 @@
 noise, forward runs, wall time), as README 'Diagnosis' shows it.
 
     PYTHONPATH=. python benchmarks/diagnose_twins.py [--only NAME ...] [--out DIR]
+    PYTHONPATH=. python benchmarks/diagnose_twins.py --only road_friction road_tyre road_negative
+
+Road twins (``road_*``): meshes/road_small_run.toml (20 hex8 in a light vehicle, 1 s of class-A road
+sampled at 500 Hz, 200 Hz low-pass), two repeated records of one drive, white noise of 1 % of each
+channel's RMS, both candidates for every twin.
 
 Records: meshes/diagnose_small_run.toml (20 hex8, 40 Hz, 2 cycles: one calibrates, one is held out),
 white noise of 0.2 % of each channel's range, 500 Hz sensor low-pass, two repeats of every stand run
@@ -20,6 +25,8 @@ from taichi_leaf import diagnose as dg
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / "meshes" / "diagnose_small_run.toml"
+ROAD_RUN = ROOT / "meshes" / "road_small_run.toml"
+ROAD = ["interleaf_friction", "tyre_stiffness"]
 ALL = ["interleaf_friction", "static_kinetic_friction", "leaf_clearance", "viscous_damping"]
 TWO_AMPLITUDES = [dict(amplitude=0.001, frequency=40.0, offset=0.001), dict(amplitude=0.0003, frequency=40.0, offset=0.0003)]
 TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
@@ -32,12 +39,16 @@ TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
     "friction_damper": ({"interleaf_friction": {"mu": 0.15}, "viscous_damping": {"c": 1500.0}}, None, ALL),
     "decoy_damper": ({"viscous_damping": {"c": 900.0}}, None, ALL),
     "negative": ({}, None, ALL),
+    "road_friction": ({"interleaf_friction": {"mu": 0.3}}, None, ROAD),
+    "road_tyre": ({"tyre_stiffness": {"k_t": 3.3e6}}, None, ROAD),
+    "road_negative": ({}, None, ROAD),
 }
 
 
-def run_file(tmp, candidates):
-    p = Path(tmp) / f"run_{'_'.join(c.split('_')[0] for c in candidates)}.toml"
-    p.write_text(RUN.read_text().replace('"diagnose_small.toml"', f'"{ROOT / "meshes" / "diagnose_small.toml"}"')
+def run_file(tmp, candidates, road=False):
+    run, spring = (ROAD_RUN, "road_small.toml") if road else (RUN, "diagnose_small.toml")
+    p = Path(tmp) / f"run_{'road_' if road else ''}{'_'.join(c.split('_')[0] for c in candidates)}.toml"
+    p.write_text(run.read_text().replace(f'"{spring}"', f'"{ROOT / "meshes" / spring}"')
                  + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n")
     return p
 
@@ -51,8 +62,9 @@ def row(name, hidden, r, truth, wall):
     ind = f"; cannot separate {' and '.join(r['indistinct']['effects'])}" if r["indistinct"] else ""
     return (f"| {name}: {h} | {r['effect']}{ind} | {params} | {r['gap_before']:.4f} / {r['gap_after']:.4f} / "
             f"{fl['nrmse']:.4f} (true {truth['noise_nrmse']:.4f}); left {r['misfit']['ratio']:.2f} x"
-            f"{' significant' if r['misfit']['significant'] else ''} | {steps} | {fr['stand_runs']} + "
-            f"{fr['preloads']} | {wall:.0f} s |")
+            f"{' significant' if r['misfit']['significant'] else ''} | {steps} | "
+            + (f"{fr['road_runs']} road runs + {fr['static_loads']} static loads + " if r["kind"] == "road" else
+               f"{fr['stand_runs']} + ") + f"{fr['preloads']} | {wall:.0f} s |")
 
 
 def main():
@@ -67,8 +79,9 @@ def main():
     for name in args.only:
         hidden, runs, cands = TWINS[name]
         t0 = time.perf_counter()
-        folder, _ = dg.synthesize(run_file(root, cands), root / f"data_{name}", hidden, noise=0.002, seed=21,
-                                  models=models, runs=runs, repeats=2)
+        road = name.startswith("road_")
+        folder, _ = dg.synthesize(run_file(root, cands, road), root / f"data_{name}", hidden,
+                                  noise=0.01 if road else 0.002, seed=21, models=models, runs=runs, repeats=2)
         r = dg.diagnose(folder, root / f"out_{name}", models=models, progress=lambda s: None)
         truth = json.loads((folder / "truth.json").read_text())
         rows.append(row(name, hidden, r, truth, time.perf_counter() - t0))

@@ -1414,10 +1414,10 @@ def synthesize(run_file, out, effects=None, noise=0.0, lowpass_hz=None, sample_r
     effects = {name: dict(params) for name, params in (effects or {}).items()}
     variant = rec.base
     for name, params in effects.items():
-        variant = fx.apply(name, params, variant)
         if rec.kind not in fx.effect(name).kinds:
             raise ValueError(f"effect {name}: applies to {', '.join(fx.effect(name).kinds)} records, {rec.path} is "
                              f"a {rec.kind} run file")
+        variant = fx.apply(name, params, variant)
         b = fx.default_bounds(name, rec.cfg["spring"], rec.base)
         for k, v in params.items():
             if not b[k][0] <= v <= b[k][1]:
