@@ -689,7 +689,8 @@ def build_parser():
     p.set_defaults(func=cmd_comfort)
 
     p = command("synth", cmd_synth.__doc__)
-    p.add_argument("run_file", help="run file or experiment.toml (stand): the model and the excitation")
+    p.add_argument("run_file", help="run file or experiment.toml (stand), or road run file: the model and the "
+                   "excitation (road: the drive, README 'Road records')")
     p.add_argument("--effect", action="append", default=[], help="effect switched on (taichi_leaf.effects; "
                    "repeat for several); default none")
     p.add_argument("--param", type=_param, action="append", default=[], help="NAME=VALUE of the effect")
