@@ -991,7 +991,7 @@ def noise_floor(prob):
     the first reversal (Fourier series to below Nyquist): the response's own non-periodic content (contact
     ringing) is in it, so it is an upper bound. Records are scaled by their ranges as in the gap. Returns
     dict(nrmse, method, dof, dof_eff, rho) or None (too few samples). Road records: ``road_noise_floor``."""
-    if prob.exp.kind == "road":
+    if isinstance(prob, RoadProblem):
         return road_noise_floor(prob)
     groups = {}
     for rec, m, idx, F, scale in prob.parts:
