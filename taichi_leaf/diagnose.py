@@ -5,7 +5,8 @@ is a run file (``taichi_leaf.experiment``: [run] kind, spring, friction = the ba
 excitation) with, besides::
 
     [run]
-    kind = "stand"                   # or "road" (accepted; its diagnosis needs the vehicle coupling)
+    kind = "stand"                   # or "road": a road run file's [vehicle], [mesh], [solver], and [road] fade,
+                                     # skip (the road is data.csv's road_m; README 'Road records', RoadModel)
     [stand]
     t_ramp = 0.0025                  # optional, s: the ramp before the cycles (stages.stand_motion)
     [measurement]
@@ -44,6 +45,8 @@ independent samples (n_eff = n (1 - rho) / (1 + rho), rho the residual's lag-1 a
 it wins by ``evidence``, until the misfit is no longer significant above the noise floor; 95 % intervals
 from the Jacobian; when the best two are within the margin, the stand run of [diagnose.design] that tells
 them apart best; the answer checked on the held-out cycles. ``synthesize`` writes twin-experiment data.
+Road records: the same workflow with ``RoadModel`` (the vehicle on the measured road), ``RoadProblem`` (the
+comfort-weighted accelerations) and ``road_noise_floor``.
 """
 
 import hashlib
@@ -63,10 +66,10 @@ from . import comfort
 from . import effects as fx
 from . import interrupt
 from .experiment import load_run, step_estimate
-from .study import ROAD_TABLES, road_settings
 from .files import read_toml, write_json
 from .io import read_csv, write_csv
 from .stages import SAMPLES_PER_CYCLE
+from .study import ROAD_TABLES, road_settings
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")
