@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from taichi_leaf import comfort
 from taichi_leaf import diagnose as dg
 from taichi_leaf.cli import main
 from taichi_leaf.io import write_csv
@@ -55,6 +56,30 @@ def test_measured_road_is_the_cubic_spline_through_its_samples():
     assert np.abs(z - np.sin(w * (tt + t[0])))[inside].max() < 2 * 5 / 384 * (1 / fs) ** 4 * w ** 4
     shifted = MeasuredRoad(t, np.sin(w * t), 10 * fs, start=t[0] - 0.0006).profile()[2]
     assert np.abs(shifted[3::10] - np.sin(w * t)).max() < 1e-12
+
+
+def test_band_limiting_response_is_the_weightings_butterworth_band():
+    """comfort.band_limiting_response, the metric's band for body and axle: Hh Hl of ISO 2631-1 Annex A, two
+    2nd-order Butterworth filters (Q = 1/sqrt 2) at 0.4 and 100 Hz: |H| = 1/sqrt 2 at each corner (the other
+    filter's factor differs from 1 by (0.4 / 100)^2, tolerance 1e-4), 1 in the middle within 1e-3, 0 at 0 Hz."""
+    h = np.abs(comfort.band_limiting_response([0.0, 0.4, 6.3, 100.0]))
+    assert h[0] == 0.0
+    assert h[[1, 3]] == pytest.approx(1 / np.sqrt(2), abs=1e-4)
+    assert h[2] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_vehicle_effects_set_the_vehicle_within_bounds_around_the_baseline():
+    """tyre_stiffness and suspension_damping change only their Vehicle field; default bounds 0.5 .. 2 x the
+    baseline's; road records get all six effects as default candidates, stand records the four others."""
+    rec = dg.load_record(RUN, read_data=False, road_run=True)
+    base = rec.base
+    v = dg.fx.apply("suspension_damping", {"c_susp": 7000.0}, dg.fx.apply("tyre_stiffness", {"k_t": 3.3e6}, base))
+    assert v.vehicle.suspension_damping_c == 7000.0 and v.vehicle.tyre_radial_stiffness_kt == 3.3e6
+    assert v.vehicle.body_mass == base.vehicle.body_mass and v.friction == base.friction
+    assert dg.fx.default_bounds("tyre_stiffness", rec.cfg["spring"], base) == {"k_t": (1.5e6, 6e6)}
+    assert dg.fx.baseline_values("suspension_damping", base) == {"c_susp": 6000.0}
+    assert set(dg.fx.for_kind("road")) == set(dg.fx.EFFECTS)
+    assert set(dg.fx.for_kind("stand")) == set(dg.fx.EFFECTS) - {"tyre_stiffness", "suspension_damping"}
 
 
 def _road_record(folder, n=2000, fs=500.0, columns=None, toml_extra="", lowpass=150.0, seed=0):
