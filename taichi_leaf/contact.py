@@ -361,7 +361,7 @@ def contact_force(st: ti.template(), k, dt, commit):
                 fd = ti.max(fd, -fn)   # damping may not pull the surfaces together
                 fn += fd
                 if commit:
-                    st.sl_wdamp[k] += -fd * vn * dt
+                    st.sl_work[k][1] += -fd * vn * dt
             vt = vrel - vn * n
             ft_old = st.sl_ft[k]
             ft = ft_old - ft_old.dot(n) * n
@@ -375,7 +375,7 @@ def contact_force(st: ti.template(), k, dt, commit):
                 ft = ft_trial * (limit / ft_trial.norm())
                 state = 2
                 if commit:   # slip increment (|trial| - limit) / k against the force: dissipated
-                    st.sl_wfric[k] += (ft_trial.norm() - limit) / kn * limit
+                    st.sl_work[k][0] += (ft_trial.norm() - limit) / kn * limit
             else:
                 ft = ft_trial
             if commit:

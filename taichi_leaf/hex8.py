@@ -325,6 +325,9 @@ def von_mises_ti(s):
                    + 3.0 * (s[0, 1] ** 2 + s[0, 2] ** 2 + s[1, 2] ** 2))
 
 
+SURFACE_HOT = (14, 12, 15, 13)       # surface_stress slots of a hot spot's record: top sxx, top vm, bottom sxx, bottom vm
+
+
 @ti.func
 def surface_stress(st: ti.template(), e):
     """Stress at the two faces of element e normal to its thinnest natural direction (a leaf's top and bottom).

@@ -110,7 +110,8 @@ class StatePack:
     members = dict(
         conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
-        lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(ti.types.vector(2, ti.f64), 1),
+        # w_el: strain energy of the constant part, hourglass energy, running peak of the surface von Mises
+        lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
         sigma=(ti.types.matrix(3, 3, ti.f64), 1), inc_ptr=(ti.i32, 1), inc=(ti.i32, 1),
         X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
@@ -120,14 +121,17 @@ class StatePack:
         seg_nodes=(ti.types.vector(4, ti.i32), 1), seg_set=(ti.i32, 1), seg_eps=(ti.f64, 1),
         sl_node=(ti.i32, 1), sl_target=(ti.i32, 1), sl_pair=(ti.i32, 1), sl_area=(ti.f64, 1),
         pair_par=(ti.types.vector(5, ti.f64), 1), sl_seg=(ti.i32, 1), sl_xi=(ti.types.vector(2, ti.f64), 1),
-        sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1), sl_wfric=(ti.f64, 1),
-        sl_wdamp=(ti.f64, 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
+        sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1),
+        sl_work=(ti.types.vector(2, ti.f64), 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
         # through-thickness fibres (node ids, -1 padded) and their (beta_x, beta_y, beta_z, linked body + 1)
         fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(4, ti.f64), 1),
         # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
         # (few members: x64 kernels take at most 64 argument elements)
         rb_par=(ti.types.vector(5, ti.f64), 1), rb=(vec3, 1), link=(ti.types.vector(2, ti.i32), 1),
-        sd=(ti.types.vector(5, ti.f64), 1))
+        sd=(ti.types.vector(5, ti.f64), 1),
+        # rows the step loop records (State.set_trace), their hot-spot elements, the running peak of the
+        # surface von Mises stress of every element
+        trace=(ti.f64, 2), trace_el=(ti.i32, 1))
     # curve_ids = (gravity curve, road curve); the contact search radius is the grid cell (few scalars:
     # every argument counts against the 64 of an x64 kernel)
     scalars = dict(gravity=vec3, curve_ids=ti.types.vector(2, ti.i32), grid_origin=vec3, grid_cell=ti.f64,
@@ -143,9 +147,11 @@ class StatePack:
 Pack = StatePack.type
 # Load, curve, contact-pair parameter (friction, penalty) and rigid-body arrays: built for each State from
 # its own loads and pairs, never taken over by continue_from (rigid bodies start at rest where they are).
-# Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too.
+# Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
+# the per-element force buffer (its size is the loop structure's: a parallel State may go on from a fused one).
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par"}
+                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "fe"}
+_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el"}     # inputs the loads rebuild, and the trace rows: not in checkpoints
 
 
 class State:
@@ -190,7 +196,7 @@ class State:
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
-            w_el=np.zeros((ne, 2)), sigma=np.zeros((ne, 3, 3)),
+            w_el=np.zeros((ne, 3)), sigma=np.zeros((ne, 3, 3)),
             inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
             # per-element force buffer, used by the gather assembly only
             fe=np.zeros((ne, 8, 3) if not self.scatter else (1, 8, 3)),
@@ -208,7 +214,7 @@ class State:
         # body); sd = (end a, end b, k, c, preload)
         data.update(rb_par=np.column_stack([spec["rb_par"], spec["rb_curve"], np.where(m_tot > 0, m_tot, 1.0)]),
                     rb=np.zeros((nb, 3)), link=np.column_stack([spec["link_node"], spec["link_body"]]),
-                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]))
+                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]), trace=np.zeros((1, 3 + 2 * nb)), trace_el=np.zeros(1))
         self.contact = list(contact)
         cdata = contact_mod.compile_contact(mesh, self.contact, material, geo["vol"]) or contact_mod.empty_contact()
         self.contact_data = cdata
@@ -218,7 +224,7 @@ class State:
                                            "sl_area", "pair_par")})
         data.update(sl_seg=np.full(ns, -1), sl_xi=np.zeros((ns, 2)), sl_ft=np.zeros((ns, 3)), sl_fn=np.zeros(ns),
                     sl_gap=np.zeros(ns), sl_n=np.zeros((ns, 3)), sl_w=np.zeros(ns), sl_state=np.zeros(ns),
-                    sl_wfric=np.zeros(ns), sl_wdamp=np.zeros(ns),
+                    sl_work=np.zeros((ns, 2)),
                     grid_start=np.zeros(ncell + 1), grid_segs=np.zeros(nseg), grid_cursor=np.zeros(ncell))
         data.update(self._fibres(pts, hexes, geo, material, node_mass, spec, data["rb_par"],
                                  None if not self.contact else cdata))
@@ -230,10 +236,12 @@ class State:
             arr.from_numpy(np.ascontiguousarray(data[name], dtype=_numpy_dtype(dtype)))
             self.arrays[name] = arr
             setattr(self, name, arr)
-        self.pack = StatePack.make(self.arrays, gravity=spec["gravity"],
-                                   curve_ids=[int(spec["gravity_curve"]), int(spec["road_curve"])],
-                                   grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
-                                   grid_dims=[int(d) for d in cdata["grid_dims"]])
+        self._pack_scalars = dict(gravity=spec["gravity"],
+                                  curve_ids=[int(spec["gravity_curve"]), int(spec["road_curve"])],
+                                  grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
+                                  grid_dims=[int(d) for d in cdata["grid_dims"]])
+        self.pack = StatePack.make(self.arrays, **self._pack_scalars)
+        self.trace_every, self.trace_max, self._trace_n = 0, 0, 0
         self.resolve_penetration = resolve_penetration
         self.penetration_tol = penetration_tol
         self.time = 0.0
@@ -314,15 +322,15 @@ class State:
 
     def checkpoint(self):
         """(scalars, arrays) from which ``restore`` continues exactly: every array but the curve tables (inputs
-        the loads rebuild, up to 400001 points each), the step counters and the time step (a measured one,
+        the loads rebuild, up to 400001 points each) and the trace rows (read after each advance), the step counters and the time step (a measured one,
         Solver.fibre_scaling_fit, may differ in its last digits when planned again)."""
         return (dict(time=self.time, step=self.step, energy0=self.energy0, dt=self.dt),
-                {name: arr.to_numpy() for name, arr in self.arrays.items() if name != "curve_tab"})
+                {name: arr.to_numpy() for name, arr in self.arrays.items() if name not in _SCRATCH_ARRAYS})
 
     def restore(self, scalars, arrays):
         """Continue from a ``checkpoint`` of a State built the same way (mesh, loads, solver, contact)."""
         for name, arr in self.arrays.items():
-            if name == "curve_tab":
+            if name in _SCRATCH_ARRAYS:
                 continue
             want = arr.to_numpy().shape
             if name not in arrays or arrays[name].shape != want:
@@ -384,7 +392,7 @@ class State:
         r = dict(node=cd["sl_node"], pair=cd["sl_pair"], passes=cd["sl_pass"], gap=self.sl_gap.to_numpy(),
                  fn=self.sl_fn.to_numpy(), ft=self.sl_ft.to_numpy(), normal=self.sl_n.to_numpy(),
                  state=np.where(self.sl_state.to_numpy() == 3, 0, self.sl_state.to_numpy()),  # 3: far, open
-                 friction_J=self.sl_wfric.to_numpy())
+                 friction_J=self.sl_work.to_numpy()[:, 0])
         # pressure = every normal contact force the node feels, as slave and as master (shape-weighted
         # share of the slaves on its faces), over its tributary area: p for a uniformly pressed surface
         seg = self.sl_seg.to_numpy()
@@ -409,6 +417,46 @@ class State:
         u, v, f = self.rb.to_numpy().T
         a = f / self.rb_par.to_numpy()[:, 4]
         return {n: dict(u=float(u[j]), v=float(v[j]), a=float(a[j])) for j, n in enumerate(self.body_names)}
+
+    def set_trace(self, every, max_steps, elements=()):
+        """Record a row after every step whose number is a multiple of ``every``, inside the step loop, in
+        advances of up to ``max_steps`` steps (``trace_rows`` reads the last advance's): step, time, friction
+        work, u and v of every rigid body (as ``bodies``), then per element of ``elements`` its surface sigma_xx
+        and von Mises, top then bottom (``hex8.SURFACE_HOT``); with elements, every row also raises the running
+        peak of every element's surface von Mises (``stress_peak``). (Sampling a road run from Python, a launch and a
+        host copy every 50 steps, cost as much as the steps themselves.)"""
+        if int(every) != every or every < 1 or int(max_steps) != max_steps or max_steps < 1:
+            raise ValueError(f"set_trace(every={every!r}, max_steps={max_steps!r}): two integers >= 1")
+        elements = np.asarray(elements, np.int32).ravel()
+        if len(elements) and not (elements.min() >= 0 and elements.max() < self.n_elements):
+            raise ValueError(f"set_trace elements {elements.tolist()}: the mesh has elements 0..{self.n_elements - 1}")
+        rows = int(max_steps) // int(every) + 2        # + the row of trace_now
+        width = 3 + 2 * len(self.body_names) + 4 * len(elements)
+        self.arrays["trace"] = self.trace = ti.ndarray(ti.f64, (rows, width))
+        self.arrays["trace_el"] = self.trace_el = ti.ndarray(ti.i32, max(1, len(elements)))
+        self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))
+        self.pack = StatePack.make(self.arrays, **self._pack_scalars)
+        self.trace_every, self.trace_max, self._trace_n = int(every), int(max_steps), 0
+
+    def trace_rows(self):
+        """(rows, columns) array of the rows the last ``advance`` recorded (``set_trace``)."""
+        return self.trace.to_numpy()[:self._trace_n]
+
+    def stress_peak(self):
+        """Per element the running peak (Pa) of its surface von Mises over the trace rows (``set_trace``)."""
+        return self.w_el.to_numpy()[:, 2]
+
+    def set_stress_peak(self, peak):
+        """Start the running peaks of ``stress_peak`` at ``peak`` (ne,) Pa."""
+        w = self.w_el.to_numpy()
+        w[:, 2] = peak
+        self.w_el.from_numpy(w)
+
+    def trace_now(self):
+        """The trace row of the current state (``set_trace``'s columns)."""
+        last = self.trace.shape[0] - 1
+        _trace_now(self.pack, last, self.step, self.time)
+        return self.trace.to_numpy()[last]
 
     def contact_pressure(self):
         """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
@@ -459,18 +507,25 @@ class State:
         if n_steps <= 0:
             return
         self._start()
-        every = self.solver.contact_search_every
+        every, trace = self.solver.contact_search_every, self.trace_every
+        if trace and n_steps > self.trace_max:
+            raise ValueError(f"advance({n_steps}): set_trace made room for advances of up to {self.trace_max} steps")
         if self.loop == "fused":
-            _run_fused(self.pack, self.scatter, self.fw, ti.Vector([n_steps, self.step, every]),
-                       ti.Vector([self.time, self.dt, alpha]))
+            _run_fused(self.pack, self.scatter, self.fw,
+                       ti.Vector([self.time, self.dt, alpha, n_steps, self.step, every, trace], ti.f64))
         else:
             for k in range(n_steps):
+                t = self.time + k * self.dt
                 if self.contact and (self.step + k) % every == 0:
                     _search_parallel(self.pack, self.scatter)
                 _forces_parallel(self.pack, self.scatter, self.dt, 1)
                 if self.body_names:
-                    _bodies_parallel(self.pack, self.scatter, self.fw, self.time + k * self.dt, self.dt, alpha)
-                _update_parallel(self.pack, self.scatter, self.fw, self.time + k * self.dt, self.dt, alpha)
+                    _bodies_parallel(self.pack, self.scatter, self.fw, t, self.dt, alpha)
+                _update_parallel(self.pack, self.scatter, self.fw, t, self.dt, alpha)
+                if trace and (self.step + k + 1) % trace == 0:
+                    _trace_now(self.pack, (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1,
+                               t + self.dt)
+        self._trace_n = (self.step + n_steps) // trace - self.step // trace if trace else 0
         self.step += n_steps
         self.time += n_steps * self.dt
         bad = int(self.bad_element[0])
@@ -1017,12 +1072,47 @@ def contact_search(st: ti.template()):
         search_slave(st, k)
 
 
+@ti.func
+def trace_row(st: ti.template(), row, step, t):
+    """Trace row ``row`` (State.set_trace) after step ``step`` at time t."""
+    nb = st.rb.shape[0]
+    n_hot = (st.trace.shape[1] - 3 - 2 * nb) // 4
+    st.trace[row, 0] = ti.cast(step, ti.f64)
+    st.trace[row, 1] = t
+    w = 0.0
+    ti.loop_config(serialize=True)          # one summation order: the row is deterministic
+    for k in range(st.sl_work.shape[0]):
+        w += st.sl_work[k][0]
+    st.trace[row, 2] = w
+    ti.loop_config(serialize=True)
+    for b in range(nb):
+        st.trace[row, 3 + 2 * b] = st.rb[b][0]
+        st.trace[row, 4 + 2 * b] = st.rb[b][1]
+    if n_hot > 0:
+        ti.loop_config(serialize=True)
+        for e in range(st.conn.shape[0]):
+            s = hex8.surface_stress(st, e)
+            st.w_el[e][2] = ti.max(st.w_el[e][2], s[12], s[13])
+        ti.loop_config(serialize=True)
+        for h in range(n_hot):
+            s = hex8.surface_stress(st, st.trace_el[h])
+            for c in ti.static(range(4)):
+                st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
+
+
 @ti.kernel
-def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), counts: ti.types.vector(3, ti.i32), times: ti.types.vector(3, ti.f64)):
-    """n_steps, step0, search_every = counts; t0, dt, alpha = times (vectors: x64 kernels take <= 64
-    argument elements and the pack has most of them)."""
-    n_steps, step0, search_every = counts[0], counts[1], counts[2]
-    t0, dt, alpha = times[0], times[1], times[2]
+def _trace_now(st: Pack, row: ti.i32, step: ti.i32, t: ti.f64):
+    trace_row(st, row, step, t)
+
+
+@ti.kernel
+def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(7, ti.f64)):
+    """par = t0, dt, alpha, n_steps, step0, search_every, trace_every (0: none), the counts exact in f64 (one
+    vector: an x64 kernel takes at most 64 argument slots, an array or a vector one each, and the pack has
+    most of them)."""
+    t0, dt, alpha = par[0], par[1], par[2]
+    n_steps, step0, search_every, trace_every = (ti.cast(par[3], ti.i32), ti.cast(par[4], ti.i32),
+                                                 ti.cast(par[5], ti.i32), ti.cast(par[6], ti.i32))
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
@@ -1035,6 +1125,8 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), counts: ti.t
         bodies_step(st, scatter, fw, t, dt, alpha)
         for f in range(st.fib.shape[0]):
             fibre_update(st, scatter, fw, f, t, dt, alpha)
+        if trace_every > 0 and (step0 + s + 1) % trace_every == 0:
+            trace_row(st, (step0 + s + 1) // trace_every - step0 // trace_every - 1, step0 + s + 1, t + dt)
 
 
 @ti.kernel
@@ -1100,7 +1192,7 @@ def _half_step_back(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f
 def _eval_elements(st: Pack, scatter: ti.template()):
     for e in range(st.conn.shape[0]):
         wi, wh, sig = hex8.element_energy(st, e)
-        st.w_el[e], st.sigma[e] = ti.Vector([wi, wh]), sig
+        st.w_el[e][0], st.w_el[e][1], st.sigma[e] = wi, wh, sig
 
 
 @ti.kernel
@@ -1118,8 +1210,8 @@ def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: 
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, 0)
         st.sums[8] += contact_energy(st, k)
-        st.sums[9] += st.sl_wfric[k]
-        st.sums[10] += st.sl_wdamp[k]
+        st.sums[9] += st.sl_work[k][0]
+        st.sums[10] += st.sl_work[k][1]
     body_forces(st, scatter, fw, t, dt, 0)   # before the node loop clears the scatter buffer
     for f in range(st.fib.shape[0]):
         st.sums[0] += fibre_kinetic(st, scatter, fw, f, t, dt, alpha, False)

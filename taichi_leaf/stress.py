@@ -1,10 +1,10 @@
 """Surface stresses of every element (top and bottom faces, ``hex8.surface_stress``) and hot-spot histories.
 
-One kernel evaluates all elements into a per-element array that also keeps the running peak of the surface
-von Mises stress (the peak map of a run) and, when recording, copies the hot-spot elements' values into a
-history row on the device: sampling a road run is one launch and moves no data to the host until its end.
-The kernels take only the State's arrays that the element reads (``Geometry``, the same ndarrays): a launch
-with the whole State pack costs ~7 x more (0.99 against 0.13 ms per sample, 122 hex8, 2 CPU cores).
+One kernel evaluates all elements (a State's surface fields, the static state of a road run). A road run's
+hot spots and its peak map are evaluated inside the step loop with the State's trace (``State.set_trace``):
+no launch and no host copy per sample. The kernel takes only the State's arrays that the element reads
+(``Geometry``, the same ndarrays): a launch with the whole State pack costs ~7 x more (0.99 against 0.13 ms,
+122 hex8, 2 CPU cores).
 """
 
 import numpy as np
@@ -14,11 +14,10 @@ from . import hex8
 from .mesh import HEX_FACES
 from .solver import StatePack
 
-NS = 19          # hex8.surface_stress's 18 values + the running peak of von Mises over both faces [18]
+NS = 19          # hex8.surface_stress's 18 values + the larger von Mises of the two faces [18]
 PEAK = 18
 _Row = ti.types.vector(NS, ti.f64)
 HOT_COLUMNS = ("top_sxx", "top_vm", "bottom_sxx", "bottom_vm")   # per hot spot, MPa in stress.csv
-_HOT_SLOTS = (14, 12, 15, 13)
 _GEOMETRY = ("conn", "bgrad", "hc", "vol", "R0", "hg", "lam_mu", "x")     # what hex8.surface_stress reads
 Geometry = ti.types.argpack(**{k: ti.types.ndarray(dtype=StatePack.members[k][0], ndim=StatePack.members[k][1])
                                for k in _GEOMETRY})
@@ -29,31 +28,17 @@ def geometry(st):
     return Geometry(**{k: st.arrays[k] for k in _GEOMETRY})
 
 
-@ti.func
-def _evaluate_all(g: ti.template(), out: ti.template()):
+@ti.kernel
+def _surface(g: Geometry, out: ti.types.ndarray(dtype=_Row, ndim=1)):
     for e in range(g.conn.shape[0]):
         s = hex8.surface_stress(g, e)
         for c in ti.static(range(18)):
             out[e][c] = s[c]
-        out[e][PEAK] = ti.max(out[e][PEAK], s[12], s[13])
+        out[e][PEAK] = ti.max(s[12], s[13])
 
 
-@ti.kernel
-def _surface(g: Geometry, out: ti.types.ndarray(dtype=_Row, ndim=1)):
-    _evaluate_all(g, out)
-
-
-@ti.kernel
-def _record(g: Geometry, out: ti.types.ndarray(dtype=_Row, ndim=1), hot: ti.types.ndarray(dtype=ti.i32, ndim=1),
-            hist: ti.types.ndarray(dtype=ti.f64, ndim=3), row: ti.i32):
-    _evaluate_all(g, out)
-    for h in range(hot.shape[0]):                    # top-level loops run in order: after the elements
-        for c in ti.static(range(4)):
-            hist[row, h, c] = out[hot[h]][_HOT_SLOTS[c]]
-
-
-def _evaluate(st, out=None):
-    out = out if out is not None else ti.ndarray(_Row, st.n_elements)
+def _evaluate(st):
+    out = ti.ndarray(_Row, st.n_elements)
     _surface(geometry(st), out)
     return out
 
@@ -97,17 +82,16 @@ def surface_fields(st):
 class Recorder:
     """Hot-spot stress histories and the peak map of a run (road runs): per leaf (cell data ``leaf_id``, else
     the whole mesh) the element of highest surface von Mises in the state at construction (the static load),
-    then the ``named`` elements. ``sample(st)`` is one kernel launch on the device."""
+    then the ``named`` elements. The step loop evaluates them (``State.set_trace`` with ``elements``, which
+    also raises the running peak of every element, ``State.stress_peak``, here started at the static state);
+    ``sample(rows)`` keeps the hot-spot columns of trace rows."""
 
-    def __init__(self, st, named=(), rows=1):
+    def __init__(self, st, named=()):
         ne = st.n_elements
         for e in named:
             if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e < ne:
                 raise ValueError(f"hot spot element {e!r}: the mesh has elements 0..{ne - 1}")
-        self.out = ti.ndarray(_Row, ne)
-        self.out.from_numpy(np.zeros((ne, NS)))
-        r = _evaluate(st, self.out).to_numpy()
-        self.static = r[:, PEAK]
+        self.static = _evaluate(st).to_numpy()[:, PEAK]
         leaf = np.asarray(st.mesh.cell_data.get("leaf_id", np.ones(ne, int)))
         xc = st.mesh.points[st.mesh.hexes].mean(axis=1)[:, 0]
         picks = [(int(sel[np.argmax(self.static[sel])]), "leaf peak") for sel in
@@ -115,20 +99,19 @@ class Recorder:
         picks += [(int(e), "named") for e in named if int(e) not in {p for p, _ in picks}]
         self.spots = [dict(element=e, leaf=int(leaf[e]), x_m=float(xc[e]), reason=why,
                            static_von_mises_Pa=float(self.static[e])) for e, why in picks]
-        self.hot = ti.ndarray(ti.i32, len(picks))
-        self.hot.from_numpy(np.array([e for e, _ in picks], np.int32))
-        self.hist = ti.ndarray(ti.f64, (rows, len(picks), len(HOT_COLUMNS)))
-        self.rows, self.times = rows, []
+        self.elements = np.array([e for e, _ in picks], np.int32)
+        st.set_stress_peak(self.static)
+        self.first = 3 + 2 * len(st.body_names)      # the hot-spot columns of a trace row
+        self.hist, self.times = [], []
         self.mesh, self.displacement, self.pressure = st.mesh, st.displacements(), st.contact_pressure()
-        self.state, self.geometry = st, geometry(st)      # built once: making an argument pack costs ~0.2 ms
+        self.state = st
 
-    def sample(self, st):
-        if st is not self.state:
-            raise ValueError("stress Recorder: sample the State it was made for")
-        if len(self.times) == self.rows:
-            raise RuntimeError(f"stress Recorder: more than the {self.rows} rows it was made for")
-        _record(self.geometry, self.out, self.hot, self.hist, len(self.times))
-        self.times.append(st.time)
+    def sample(self, rows):
+        """Keep the hot-spot values (Pa) of trace rows (``State.trace_rows`` of a State traced with
+        ``elements=self.elements``)."""
+        rows = np.atleast_2d(rows)
+        self.times.extend(rows[:, 1].tolist())
+        self.hist.extend(rows[:, self.first:self.first + 4 * len(self.spots)].reshape(len(rows), len(self.spots), 4))
 
     def report(self, out_dir=None):
         """Hot spots with their extremes, the peak of the whole run; with ``out_dir`` also stress.csv (time_s,
@@ -136,8 +119,8 @@ class Recorder:
         von_mises_peak, von_mises_static (Pa), point data displacement and contact_pressure of the static
         state)."""
         from .io import VTUSeries, nodal_average, write_csv
-        h = self.hist.to_numpy()[:len(self.times)] / 1e6
-        peak = self.out.to_numpy()[:, PEAK]
+        h = np.array(self.hist).reshape(len(self.hist), len(self.spots), len(HOT_COLUMNS)) / 1e6
+        peak = self.state.stress_peak()
         for k, spot in enumerate(self.spots):
             spot.update(peak_von_mises_Pa=float(peak[spot["element"]]),
                         sxx_top_range_MPa=[float(h[:, k, 0].min()), float(h[:, k, 0].max())],

@@ -146,6 +146,7 @@ def peak_stress(st, spring, vm=None):
 
 
 ROAD_TABLE_HZ = 10000.0
+ENERGY_SAMPLES = 10      # signal samples at fs between a road run's energy samples (checks, energy.csv, VTU)
 
 
 def road_curve(road, fade=0.5):
@@ -261,16 +262,12 @@ class SignalRecord:
 
 
 def _recorder_part(recorder):
-    """Checkpoint part of a stress Recorder: its rows so far and the running peak map."""
-    n = len(recorder.times)
-    return dict(times=recorder.times), dict(hist=recorder.hist.to_numpy()[:n], peak=recorder.out.to_numpy())
+    """Checkpoint part of a stress Recorder: its rows so far (the running peak map is the State's)."""
+    return dict(times=recorder.times), dict(hist=np.array(recorder.hist).reshape(len(recorder.hist), len(recorder.spots), 4))
 
 
 def _restore_recorder(recorder, meta, arrays):
-    hist = recorder.hist.to_numpy()
-    hist[:len(arrays["hist"])] = arrays["hist"]
-    recorder.hist.from_numpy(hist)
-    recorder.out.from_numpy(arrays["peak"])
+    recorder.hist = list(arrays["hist"])
     recorder.times = list(meta["times"])
 
 
@@ -282,11 +279,12 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     Velocities of axle, body and seat are sampled at fs * oversample; accelerations are their
     differences, anti-alias filtered down to fs. Comfort metrics (ISO 2631-1, ``comfort_metrics``) skip
     the first t_skip s (default: the fade-in plus 0.5 s). Writes into ``out_dir`` (if given):
-    signals.csv (SIGNAL_COLUMNS at fs) and energy.csv as the run goes (``SignalRecord``), vtu/ (every
-    ``vtu_every`` energy samples) and report.json; on_sample(st, energies) is called at every sample.
-    Surface stresses (``stress.Recorder``): per leaf the element of highest surface von Mises under the
-    static load, and the ``hot_spots`` named, sampled at fs into stress.csv, the peak map of the run in
-    stress_peak/ (report 'stress'); the spring's S-N curve goes into the report ('sn_curve') for
+    signals.csv (SIGNAL_COLUMNS at fs) and energy.csv (every ENERGY_SAMPLES / fs s) as the run goes
+    (``SignalRecord``), vtu/ (every ``vtu_every`` energy samples) and report.json; on_sample(st, energies) is
+    called at every energy sample. The bodies and the hot spots are sampled inside the step loop
+    (``State.set_trace``). Surface stresses (``stress.Recorder``): per leaf the element of highest surface von
+    Mises under the static load, and the ``hot_spots`` named, sampled at fs into stress.csv, the peak map of
+    the run (from samples at fs * oversample) in stress_peak/ (report 'stress'); the spring's S-N curve goes into the report ('sn_curve') for
     ``taichi-leaf fatigue``. checkpoints / resume: see ``solver.run`` (signals and stresses are part of
     them). A run stopped by SIGINT / SIGTERM has status 'interrupted' and no comfort metrics (its files
     end where it stopped). Returns the report dict (with the signals under 'signals').
@@ -298,12 +296,15 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     if not 0 <= t_skip <= road.duration - 1.0:
         raise ValueError(f"t_skip={t_skip!r} s leaves under 1 s of the {road.duration} s road for the metrics")
     every = max(1, int(round(1.0 / (fs * oversample * loaded.state.dt))))
-    solver = dataclasses.replace(pre.solver, damping_alpha=0.0, energy_every=every)
+    dec = int(oversample)
+    # bodies and hot spots are traced every `every` steps inside the step loop, energies sampled between
+    solver = dataclasses.replace(pre.solver, damping_alpha=0.0, energy_every=every * dec * ENERGY_SAMPLES)
     st = State(loaded.state.mesh, pre.spring.material, road_loads(loaded, curve), solver,
                contact=leaf_contacts(pre.spring, friction, **pre.contact_kw))
     st.continue_from(loaded.state)
-    dec = int(oversample)
-    recorder = Recorder(st, hot_spots, rows=int(round(road.duration / st.dt)) // (every * dec) + 2)
+    recorder = Recorder(st, hot_spots)
+    st.set_trace(every, every * dec * ENERGY_SAMPLES, elements=recorder.elements)
+    body = {name: 3 + 2 * j for j, name in enumerate(st.body_names)}    # u column of each body in a trace row
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -316,18 +317,17 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     if checkpoints:
         checkpoints.parts.update(signals=signals.checkpoint, stress=lambda: _recorder_part(recorder))
 
-    def sample(st, e):
-        if st.step % every == 0:     # uniform sampling: a shorter last chunk is left out
-            b = st.bodies()
-            signals.append((st.time, b["axle"]["u"], b["body"]["u"], b["seat"]["u"], b["axle"]["v"], b["body"]["v"],
-                            b["seat"]["v"], e["friction_J"]))
-        if st.step % (every * dec) == 0:     # stresses at the comfort rate fs
-            recorder.sample(st)
+    def sample(st, e, rows=None):
+        rows = st.trace_rows() if rows is None else rows
+        for r in rows:
+            signals.append((r[1], *(r[body[n]] for n in ("axle", "body", "seat")),
+                            *(r[body[n] + 1] for n in ("axle", "body", "seat")), r[2]))
+        recorder.sample(rows[np.round(rows[:, 0]).astype(np.int64) % (every * dec) == 0])   # stresses at fs
         if on_sample:
             on_sample(st, e)
 
     if resume is None:
-        sample(st, st.energies())
+        sample(st, st.energies(), st.trace_now()[None])
     t0 = time.perf_counter()
     try:
         status, e = run(st, road.duration, out_dir=out, vtu_every=vtu_every, progress=progress, on_sample=sample,

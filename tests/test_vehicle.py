@@ -270,3 +270,68 @@ def test_rigid_bodies_give_the_same_numbers_in_both_loop_structures():
     scale = 1e-12 * np.abs(m.points).max()
     assert abs(u["parallel"][0] - u["fused"][0]) < scale
     assert np.abs(u["parallel"][1] - u["fused"][1]).max() < scale
+
+
+def test_trace_rows_equal_the_states_sampled_from_python_in_both_loops(loaded):
+    """The road run samples bodies, friction work and hot-spot stresses inside the step loop
+    (State.set_trace). Against the same State advanced 50 steps at a time and read from Python (bodies(),
+    contact_results(), stress.surface_stress: reads that change nothing), on the loaded small spring with
+    friction, its axle knocked (0.5 m/s), on a class C road: the same numbers to round-off (the friction
+    work is summed in another order), and the running peak is the largest sampled surface von Mises (or the
+    start). The same for the parallel loop (GPU, large meshes), whose trace is a kernel of its own."""
+    from taichi_leaf.contact import friction_preset
+    from taichi_leaf.stress import surface_stress, surface_von_mises
+    curve, _, _ = vehicle.road_curve(Road("C", 20.0, 1.0, seed=3), fade=0.0)
+    pre = loaded.preloaded
+    every, n, hot = 50, 400, np.array([0, 7, 11], np.int32)
+
+    def road_state(loop):
+        st = State(loaded.state.mesh, pre.spring.material, vehicle.road_loads(loaded, curve),
+                   dataclasses.replace(pre.solver, damping_alpha=0.0), contact=stages.leaf_contacts(
+                       pre.spring, friction_preset("rusty_dry"), **pre.contact_kw), loop=loop)
+        st.continue_from(loaded.state)
+        rb = st.rb.to_numpy()
+        rb[st.body_names.index("axle"), 1] = 0.5      # a knock on the axle: the leaves slide within 400 steps
+        st.rb.from_numpy(rb)
+        return st
+
+    for loop in ("fused", "parallel"):
+        host, st = road_state(loop), road_state(loop)
+        start = surface_von_mises(host)
+        st.set_trace(every, n, elements=hot)
+        st.set_stress_peak(start)
+        st.advance(n)
+        rows = st.trace_rows()
+        ref, peak = [], start.copy()
+        for k in range(n // every):
+            host.advance(every)
+            b, s = host.bodies(), surface_stress(host)
+            ref.append([host.step, host.time, host.contact_results()["friction_J"].sum(),
+                        *(b[name][q] for name in host.body_names for q in ("u", "v")),
+                        *np.column_stack([s["sigma_xx_top"], s["von_mises_top"], s["sigma_xx_bottom"],
+                                          s["von_mises_bottom"]])[hot].ravel()])
+            peak = np.maximum(peak, surface_von_mises(host, s))
+        ref = np.array(ref)
+        assert rows.shape == ref.shape and ref[-1, 2] > 0      # friction work done: the sum is tested
+        # bodies and friction: the same arithmetic (1e-12 of each column's largest value). Stresses come
+        # from displacement gradients: positions (~0.5 m) round off at ~1e-16 of themselves, strains (~1e-3
+        # over 60 mm elements) are ~1e-4 m of relative motion, so compiled differently (the step loop's
+        # kernel, the stress module's) they agree to ~1e-12 of the stress (observed 2.4e-12): bound 1e-10
+        # of the largest.
+        scale = np.abs(ref).max(axis=0)
+        n_body = 3 + 2 * len(st.body_names)
+        scale[n_body:] = 1e2 * scale[n_body:].max()
+        assert np.all(np.abs(rows - ref) <= 1e-12 * scale), loop
+        assert np.all(np.abs(st.stress_peak() - peak) <= 1e-10 * peak.max()), loop
+        assert np.all(np.abs(st.trace_now() - rows[-1]) <= 1e-12 * scale), loop
+
+
+def test_trace_is_refused_for_advances_longer_than_it_has_room_for(loaded):
+    st = State(loaded.state.mesh, loaded.preloaded.spring.material, [L.Fixed("clamp")], Solver())
+    with pytest.raises(ValueError, match="set_trace"):
+        st.set_trace(0, 10)
+    with pytest.raises(ValueError, match="elements"):
+        st.set_trace(5, 10, elements=[st.n_elements])
+    st.set_trace(5, 10)
+    with pytest.raises(ValueError, match="up to 10 steps"):
+        st.advance(11)
