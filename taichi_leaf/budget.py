@@ -60,8 +60,14 @@ def check(what, key, out, disk_b, memory_b, steps=None, elements=None):
     """Print the estimate of ``what`` (with ``steps`` of a mesh of ``elements``: their wall time); refuse
     (ValueError naming ``key``) what does not fit on the disk of ``out`` or in the memory available. Returns
     the estimate."""
-    wall = None if steps is None else steps * elements * WALL_PER_ELEMENT_STEP
-    run = "" if steps is None else f"{steps:.3g} time steps, {_wall(wall)} of wall time on 2 CPU cores, "
+    wall = lo = None
+    run = ""
+    if steps is not None:     # a number, or (fewest, most): a step the State measures lies between
+        lo, steps = (steps, steps) if isinstance(steps, (int, float)) else steps
+        wall = steps * elements * WALL_PER_ELEMENT_STEP
+        run = (f"{steps:.3g} time steps, {_wall(wall)}" if lo == steps else
+               f"{lo:.3g} to {steps:.3g} time steps, {_wall(lo * elements * WALL_PER_ELEMENT_STEP)} to {_wall(wall)}")
+        run += " of wall time on 2 CPU cores, "
     print(f"{what}: about {run}{_bytes(disk_b)} of files, {_bytes(memory_b)} of memory", flush=True)
     free, avail = free_disk(out), available_memory()
     if disk_b > free:
@@ -70,13 +76,13 @@ def check(what, key, out, disk_b, memory_b, steps=None, elements=None):
     if memory_b > avail:
         raise ValueError(f"{key}: the run needs about {_bytes(memory_b)} of memory, this machine has "
                          f"{_bytes(avail)} available")
-    return dict(steps=steps, wall_s=wall, disk_bytes=disk_b, memory_bytes=memory_b)
+    return dict(steps=steps, wall_s=wall, steps_min=lo, disk_bytes=disk_b, memory_bytes=memory_b)
 
 
 def _mesh_step(spring, solver):
-    """(mesh, time step, its text) of a spring's stand mesh under ``solver``, planned as State does (numpy
-    only). A fibre scaling fitted to the model (Solver.fibre_scaling_fit) is measured by the State: then the
-    unscaled step, a bound (the steps are at most those estimated)."""
+    """(mesh, time step, the largest it may be, its text) of a spring's stand mesh under ``solver``, planned as
+    State does (numpy only). A fibre scaling fitted to the model (Solver.fibre_scaling_fit) is measured by the
+    State: then the unscaled step and the target, bounds of the step it reaches."""
     from dataclasses import replace
 
     from .hex8 import element_geometry
@@ -85,10 +91,11 @@ def _mesh_step(spring, solver):
 
     mesh = spring_mesh(spring)
     if solver.fibre_scaling_dt is not None and not solver.fibre_scaling_fit:
-        return mesh, solver.fibre_scaling_dt, f"dt {solver.fibre_scaling_dt:.3g} s"
+        return mesh, solver.fibre_scaling_dt, solver.fibre_scaling_dt, f"dt {solver.fibre_scaling_dt:.3g} s"
     geo = element_geometry(mesh.points[mesh.hexes], spring.material)
     dt = plan_time_step(geo, spring.material, replace(solver, fibre_scaling_dt=None))[0].dt
-    return mesh, dt, f"dt {dt:.3g} s" + (f" to {solver.fibre_scaling_dt:.3g} s" if solver.fibre_scaling_fit else "")
+    most = max(dt, solver.fibre_scaling_dt) if solver.fibre_scaling_fit else dt
+    return mesh, dt, most, f"dt {dt:.3g} s" + (f" to {most:.3g} s" if most > dt else "")
 
 
 def _preload_steps(spring, dt):
@@ -116,7 +123,7 @@ def stand_estimate(cfg, out):
     from .solver import DEFAULT_VTU_EVERY
     from .stages import SAMPLES_PER_CYCLE
 
-    mesh, dt, dt_text = _mesh_step(cfg["spring"], Solver())
+    mesh, dt, _, dt_text = _mesh_step(cfg["spring"], Solver())
     cycles, f = cfg["cycles"], cfg["frequency"]
     # stand_motion: 256 points per cycle, each clamp station its own curve
     points = 256 * (cycles + 0.5) + 1
@@ -142,13 +149,13 @@ def road_estimate(cfg, out, duration=None, cases=1, jobs=1, key="[road] duration
         warnings.warn(f"{key} = {duration:g} s: the kernels' road table (at most {TABLE_POINTS} points) samples the "
                       f"road at {(TABLE_POINTS - 1) / duration:.3g} Hz, below the {ROAD_TABLE_HZ:g} Hz that keep its "
                       f"piecewise-linear steps off the axle (vehicle.road_curve)")
-    mesh, dt, dt_text = _mesh_step(cfg["spring"], cfg["solver"])
+    mesh, dt, dt_most, dt_text = _mesh_step(cfg["spring"], cfg["solver"])
     fs, oversample = 1000.0, 4         # vehicle.road_run's defaults
     spots = len(cfg["spring"].leaves) + len(cfg.get("hot_spots", ()))
     rows = duration * fs
     disk = cases * (rows * (oversample * 11 + 10 + 1 + 4 * spots) * CSV_VALUE_B + _fixed_files(mesh) + _vtu_b(mesh))
     memory = PROCESS_B + duration * ROAD_TABLE_HZ * CURVE_POINT_B + rows * (SIGNALS_ROW_READ_B + 32 * spots)
-    steps = cases / jobs * (2 * _preload_steps(cfg["spring"], dt) + duration / dt)
+    steps = [cases / jobs * (2 * _preload_steps(cfg["spring"], d) + duration / d) for d in (dt_most, dt)]
     what = f"road run ({mesh.n_elements} hex8, {dt_text}, {duration:g} s of road)"
     if cases > 1:
         what = f"study ({cases} {what[:-1]} each, {jobs} at a time)"

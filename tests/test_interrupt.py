@@ -212,3 +212,20 @@ def test_a_run_that_cannot_fit_is_refused_before_it_starts_naming_the_key(tmp_pa
     err = capsys.readouterr().err
     assert key in err and ("memory" in err or "disk" in err or "tables hold" in err), err
     assert time.perf_counter() - t0 < 10 and not (tmp_path / "road.csv").exists()
+
+
+def test_road_estimate_brackets_a_measured_fibre_step(tmp_path):
+    """A fibre scaling the State fits to the model (study's "auto") reaches at most its target step: the
+    estimate's steps run from the target's (fewest) to the unscaled step's (most), their ratio the steps'
+    (every stage of a road run takes a number of steps inversely proportional to dt)."""
+    from taichi_leaf.budget import _mesh_step, road_estimate
+    from taichi_leaf.spring import load_spring
+    from taichi_leaf.study import ROAD_MESH, remesh, road_solver
+    spring = remesh(load_spring(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"), ROAD_MESH)
+    solver = road_solver(None, "auto")
+    _, dt, most, _ = _mesh_step(spring, solver)
+    r = road_estimate(dict(spring=spring, solver=solver), tmp_path, 2.0, cases=3, jobs=1)
+    assert most == solver.fibre_scaling_dt > dt
+    assert r["steps"] / r["steps_min"] == pytest.approx(most / dt, rel=1e-12)
+    fixed = road_estimate(dict(spring=spring, solver=road_solver()), tmp_path, 2.0, cases=3, jobs=1)
+    assert fixed["steps"] == fixed["steps_min"] == pytest.approx(r["steps"], rel=1e-12)
