@@ -9,6 +9,8 @@ excitation) with, besides::
                                      # skip (the road is data.csv's road_m; README 'Road records', RoadModel)
     [stand]
     t_ramp = 0.0025                  # optional, s: the ramp before the cycles (stages.stand_motion)
+    [mesh]                           # optional, both kinds: the spring's discretisation (study.ROAD_MESH keys)
+    element_length = 0.06
     [measurement]
     data = "data.csv"                # optional, relative to the folder
     sample_rate = 4000.0             # Hz, optional: checked against data.csv's time step
@@ -69,12 +71,12 @@ from .experiment import load_run, step_estimate
 from .files import read_toml, write_json
 from .io import read_csv, write_csv
 from .stages import SAMPLES_PER_CYCLE
-from .study import ROAD_TABLES, road_settings
+from .study import ROAD_TABLES, remesh, road_settings
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")
 DIAGNOSE_KEYS = {"candidates", "holdout_cycles", "holdout_s", "bounds", "evidence", "design"}
-KIND_TABLES = {"stand": {"stand"}, "road": {"road", "mesh", "solver", "vehicle"}}    # a record's own tables
+KIND_TABLES = {"stand": {"stand", "mesh"}, "road": {"road", "mesh", "solver", "vehicle"}}    # a record's own tables
 EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", "noise", "seed"},
          "diagnose": DIAGNOSE_KEYS, **{t: ROAD_TABLES[t] for t in KIND_TABLES["road"]}}
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
@@ -201,6 +203,11 @@ def load_record(path, read_data=True, extra=EXTRA, road_run=False):
                 _fail(toml, f"[{t}]: a table of {kind} records, and this record's [run] kind is {cfg['kind']!r}")
     if cfg["kind"] == "road":
         cfg = road_settings(toml, cfg, measured=not road_run)
+    elif "mesh" in tab:          # the spring's discretisation for its stand runs (study.ROAD_MESH's keys)
+        try:
+            cfg = dict(cfg, spring=remesh(cfg["spring"], tab["mesh"]))
+        except ValueError as e:
+            _fail(toml, str(e))
     ms = tab.get("measurement", {})
     rec = Record(toml, cfg)
     for key in ("sample_rate", "lowpass"):

@@ -11,6 +11,7 @@ tests/test_diagnose_twins.py). ``-s`` prints
 the figures.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -149,6 +150,8 @@ def test_bad_data_names_file_and_column(tmp_path, edit, message):
     ('\n[diagnose.bounds.interleaf_friction]\nnu = [0, 1]\n', r"\[diagnose.bounds.interleaf_friction\] nu: unknown"),
     ('\n[diagnose]\nholdout_cycles = 2\n', r"\[diagnose\] holdout_cycles = 2"),
     ('\n[diagnose]\ncolour = 1\n', r"\[diagnose\] unknown key 'colour'"),
+    ('\n[mesh]\nelement_size = 0.05\n', r"\[mesh\] unknown key 'element_size'; known: across_width"),
+    ('\n[mesh]\nthrough_thickness = 0\n', r"\[mesh\]: through_thickness: 0 must be an integer >= 1"),
 ])
 def test_bad_experiment_names_file_and_field(tmp_path, add, message):
     d = _folder(tmp_path)
@@ -156,6 +159,17 @@ def test_bad_experiment_names_file_and_field(tmp_path, add, message):
     with pytest.raises(ValueError, match=message) as e:
         dg.load_experiment(d)
     assert "experiment.toml" in str(e.value)
+
+
+def test_stand_record_mesh_table_remeshes_the_spring(tmp_path):
+    """[mesh] of a stand record: the spring's discretisation for its stand runs (e.g. the study's road mesh of
+    the default spring), the spring otherwise the file's."""
+    d = _folder(tmp_path)
+    base = dg.load_experiment(d).records[0].cfg["spring"]
+    (d / "experiment.toml").write_text((d / "experiment.toml").read_text() + "\n[mesh]\nthrough_thickness = 2\n")
+    spring = dg.load_experiment(d).records[0].cfg["spring"]
+    assert spring.n_thickness == 2 != base.n_thickness
+    assert dataclasses.replace(spring, n_thickness=base.n_thickness) == base
 
 
 def test_missing_or_malformed_experiment_and_road_kind(tmp_path):
