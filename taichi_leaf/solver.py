@@ -431,7 +431,7 @@ class State:
         if len(elements) and not (elements.min() >= 0 and elements.max() < self.n_elements):
             raise ValueError(f"set_trace elements {elements.tolist()}: the mesh has elements 0..{self.n_elements - 1}")
         rows = int(max_steps) // int(every) + 2        # + the row of trace_now
-        width = 3 + 2 * len(self.body_names) + 4 * len(elements)
+        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements)   # (a State without bodies has one idle body row)
         self.arrays["trace"] = self.trace = ti.ndarray(ti.f64, (rows, width))
         self.arrays["trace_el"] = self.trace_el = ti.ndarray(ti.i32, max(1, len(elements)))
         self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))

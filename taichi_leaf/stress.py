@@ -101,7 +101,7 @@ class Recorder:
                            static_von_mises_Pa=float(self.static[e])) for e, why in picks]
         self.elements = np.array([e for e, _ in picks], np.int32)
         st.set_stress_peak(self.static)
-        self.first = 3 + 2 * len(st.body_names)      # the hot-spot columns of a trace row
+        self.first = 3 + 2 * st.rb.shape[0]      # the hot-spot columns of a trace row (State.set_trace)
         self.hist, self.times = [], []
         self.mesh, self.displacement, self.pressure = st.mesh, st.displacements(), st.contact_pressure()
         self.state = st
