@@ -24,11 +24,11 @@ def _elements(st: Pack, scatter: ti.template(), n: ti.i32):
 
 
 @ti.kernel
-def _contact(st: Pack, scatter: ti.template(), n: ti.i32, dt: ti.f64):
+def _contact(st: Pack, scatter: ti.template(), ndt: ti.types.vector(2, ti.f64)):
     ti.loop_config(serialize=True)
-    for _ in range(n):
+    for _ in range(ti.cast(ndt[0], ti.i32)):
         for k in range(st.sl_node.shape[0]):
-            contact_force(st, k, dt, 0)
+            contact_force(st, k, ndt[1], 0)
 
 
 @ti.kernel
@@ -39,18 +39,18 @@ def _search(st: Pack, scatter: ti.template(), n: ti.i32):
 
 
 @ti.kernel
-def _bodies(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
+def _bodies(st: Pack, scatter: ti.template(), fw: ti.template(), ntd: ti.types.vector(3, ti.f64)):
     ti.loop_config(serialize=True)
-    for _ in range(n):
-        body_forces(st, scatter, fw, t, dt, 0)
+    for _ in range(ti.cast(ntd[0], ti.i32)):
+        body_forces(st, scatter, fw, ntd[1], ntd[2], 0)
 
 
 @ti.kernel
-def _fibres(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.i32, t: ti.f64, dt: ti.f64):
+def _fibres(st: Pack, scatter: ti.template(), fw: ti.template(), ntd: ti.types.vector(3, ti.f64)):
     ti.loop_config(serialize=True)
-    for _ in range(n):
+    for _ in range(ti.cast(ntd[0], ti.i32)):
         for f in range(st.fib.shape[0]):
-            fibre_update(st, scatter, fw, f, t, dt, 0.0)
+            fibre_update(st, scatter, fw, f, ntd[1], ntd[2], 0.0)
 
 
 def step_profile(st, steps=2000, repeats=3):
@@ -65,10 +65,10 @@ def step_profile(st, steps=2000, repeats=3):
     every = st.solver.contact_search_every
     probes = dict(
         elements=lambda n: _elements(st.pack, st.scatter, n),
-        contact=lambda n: _contact(st.pack, st.scatter, n, st.dt),
+        contact=lambda n: _contact(st.pack, st.scatter, ti.Vector([n, st.dt])),
         search=lambda n: _search(st.pack, st.scatter, max(1, n // every)),
-        bodies=lambda n: _bodies(st.pack, st.scatter, st.fw, n, st.time, st.dt),
-        nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, n, st.time, st.dt),
+        bodies=lambda n: _bodies(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
+        nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
         step=lambda n: st.advance(n))
     out = {}
     for name, fn in probes.items():

@@ -131,7 +131,7 @@ class StatePack:
         sd=(ti.types.vector(5, ti.f64), 1),
         # rows the step loop records (State.set_trace), their hot-spot elements, the running peak of the
         # surface von Mises stress of every element
-        trace=(ti.f64, 2), trace_el=(ti.i32, 1))
+        trace=(ti.f64, 2), trace_el=(ti.i32, 1), trace_grp=(ti.i32, 1))
     # curve_ids = (gravity curve, road curve); the contact search radius is the grid cell (few scalars:
     # every argument counts against the 64 of an x64 kernel)
     scalars = dict(gravity=vec3, curve_ids=ti.types.vector(2, ti.i32), grid_origin=vec3, grid_cell=ti.f64,
@@ -150,8 +150,8 @@ Pack = StatePack.type
 # Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
 # the per-element force buffer (its size is the loop structure's: a parallel State may go on from a fused one).
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "fe"}
-_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el"}     # inputs the loads rebuild, and the trace rows: not in checkpoints
+                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "trace_grp", "fe"}
+_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"}     # inputs the loads rebuild, and the trace rows: not in checkpoints
 
 
 class State:
@@ -214,7 +214,7 @@ class State:
         # body); sd = (end a, end b, k, c, preload)
         data.update(rb_par=np.column_stack([spec["rb_par"], spec["rb_curve"], np.where(m_tot > 0, m_tot, 1.0)]),
                     rb=np.zeros((nb, 3)), link=np.column_stack([spec["link_node"], spec["link_body"]]),
-                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]), trace=np.zeros((1, 3 + 2 * nb)), trace_el=np.zeros(1))
+                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]), trace=np.zeros((1, 3 + 2 * nb)), trace_el=np.zeros(1), trace_grp=np.full(nn, -1))
         self.contact = list(contact)
         cdata = contact_mod.compile_contact(mesh, self.contact, material, geo["vol"]) or contact_mod.empty_contact()
         self.contact_data = cdata
@@ -241,7 +241,7 @@ class State:
                                   grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
                                   grid_dims=[int(d) for d in cdata["grid_dims"]])
         self.pack = StatePack.make(self.arrays, **self._pack_scalars)
-        self.trace_every, self.trace_max, self._trace_n = 0, 0, 0
+        self.trace_every, self.trace_max, self._trace_n, self.trace_layout = 0, 0, 0, (0, -1)
         self.resolve_penetration = resolve_penetration
         self.penetration_tol = penetration_tol
         self.time = 0.0
@@ -347,8 +347,8 @@ class State:
             if self.contact:
                 _search_parallel(self.pack, self.scatter)
                 self._check_initial_penetration()
-            _forces_parallel(self.pack, self.scatter, self.dt, 0)
-            _half_step_back(self.pack, self.scatter, self.fw, self.time, self.dt)
+            _forces_parallel(self.pack, self.scatter, ti.Vector([self.dt, 0.0]))
+            _half_step_back(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt]))
             self._started = True
             self.energy0 = None
             self.energies()   # the reference total energy of the balance
@@ -418,25 +418,56 @@ class State:
         a = f / self.rb_par.to_numpy()[:, 4]
         return {n: dict(u=float(u[j]), v=float(v[j]), a=float(a[j])) for j, n in enumerate(self.body_names)}
 
-    def set_trace(self, every, max_steps, elements=()):
+    def set_trace(self, every, max_steps, elements=(), nodes=None):
         """Record a row after every step whose number is a multiple of ``every``, inside the step loop, in
-        advances of up to ``max_steps`` steps (``trace_rows`` reads the last advance's): step, time, friction
-        work, u and v of every rigid body (as ``bodies``), then per element of ``elements`` its surface sigma_xx
-        and von Mises, top then bottom (``hex8.SURFACE_HOT``); with elements, every row also raises the running
-        peak of every element's surface von Mises (``stress_peak``). (Sampling a road run from Python, a launch and a
-        host copy every 50 steps, cost as much as the steps themselves.)"""
+        advances of up to ``max_steps`` steps (``trace_rows`` reads the last advance's, ``trace_fields`` names
+        them): step, time, friction work, u and v of every rigid body (as ``bodies``), then per element of
+        ``elements`` its surface sigma_xx and von Mises, top then bottom (``hex8.SURFACE_HOT``); with elements,
+        every row also raises the running peak of every element's surface von Mises (``stress_peak``). With
+        ``nodes`` (a list of disjoint node-id groups, may be empty) each row is also an energy sample
+        (``energies``' sums), the momentum (sum of m v) and per group its reaction (as ``reaction``) and the sum
+        of its nodes' positions. (Sampling from Python, a few launches and host copies a sample, cost as much
+        as 50 steps of a road run and 100 of a small stand.)"""
         if int(every) != every or every < 1 or int(max_steps) != max_steps or max_steps < 1:
             raise ValueError(f"set_trace(every={every!r}, max_steps={max_steps!r}): two integers >= 1")
         elements = np.asarray(elements, np.int32).ravel()
         if len(elements) and not (elements.min() >= 0 and elements.max() < self.n_elements):
             raise ValueError(f"set_trace elements {elements.tolist()}: the mesh has elements 0..{self.n_elements - 1}")
+        grp = np.full(self.n_nodes, -1, np.int32)
+        for g, ids in enumerate([np.asarray(n, np.int64).ravel() for n in nodes or ()]):
+            if len(ids) and not (ids.min() >= 0 and ids.max() < self.n_nodes):
+                raise ValueError(f"set_trace nodes[{g}]: node ids outside 0..{self.n_nodes - 1}")
+            if (grp[ids] >= 0).any() or len(np.unique(ids)) < len(ids):
+                raise ValueError(f"set_trace nodes[{g}]: a node twice, or in two groups")
+            grp[ids] = g
+        groups = -1 if nodes is None else len(nodes)
         rows = int(max_steps) // int(every) + 2        # + the row of trace_now
-        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements)   # (a State without bodies has one idle body row)
+        # (a State without rigid bodies has one idle row in its body array: its columns are traced too)
+        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements) + (0 if groups < 0 else N_SUMS + 6 + 6 * groups)
         self.arrays["trace"] = self.trace = ti.ndarray(ti.f64, (rows, width))
         self.arrays["trace_el"] = self.trace_el = ti.ndarray(ti.i32, max(1, len(elements)))
         self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))
+        self.trace_grp.from_numpy(grp)
         self.pack = StatePack.make(self.arrays, **self._pack_scalars)
         self.trace_every, self.trace_max, self._trace_n = int(every), int(max_steps), 0
+        self.trace_layout = (len(elements), groups)
+
+    def trace_fields(self, rows):
+        """Named columns of trace rows (``set_trace``): step, time_s, friction_J, bodies {name: (u, v)}, hot
+        (rows, elements, 4) and, for sampled rows, energies (``energy_terms``), momentum (rows, 3), reaction
+        and position_sum (rows, groups, 3)."""
+        rows = np.atleast_2d(rows)
+        n_hot, groups = self.trace_layout
+        nb = self.rb.shape[0]
+        c = 3 + 2 * nb + 4 * n_hot
+        out = dict(step=np.round(rows[:, 0]).astype(np.int64), time_s=rows[:, 1], friction_J=rows[:, 2],
+                   bodies={n: (rows[:, 3 + 2 * j], rows[:, 4 + 2 * j]) for j, n in enumerate(self.body_names)},
+                   hot=rows[:, 3 + 2 * nb:c].reshape(len(rows), n_hot, 4))
+        if groups >= 0:
+            g = rows[:, c + N_SUMS + 6:].reshape(len(rows), groups, 6)
+            out.update(energies=energy_terms(rows[:, c:c + N_SUMS + 3]), momentum=rows[:, c + N_SUMS + 3:c + N_SUMS + 6],
+                       reaction=g[:, :, :3], position_sum=g[:, :, 3:])
+        return out
 
     def trace_rows(self):
         """(rows, columns) array of the rows the last ``advance`` recorded (``set_trace``)."""
@@ -454,9 +485,13 @@ class State:
 
     def trace_now(self):
         """The trace row of the current state (``set_trace``'s columns)."""
+        self._start()
         last = self.trace.shape[0] - 1
-        _trace_now(self.pack, last, self.step, self.time)
+        _trace_now(self.pack, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
         return self.trace.to_numpy()[last]
+
+    def _trace_par(self, row, step, t):
+        return ti.Vector([row, step, t, self.dt, self.solver.damping_alpha, *self.trace_layout], ti.f64)
 
     def contact_pressure(self):
         """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
@@ -488,11 +523,8 @@ class State:
     def energies(self):
         """Energy terms at the current time (J) and the balance error, as a dict."""
         self._start()
-        _sample(self.pack, self.scatter, self.fw, self.time, self.dt, self.solver.damping_alpha)
-        s = self.sums.to_numpy()
-        e = dict(time_s=self.time, step=self.step, kinetic_J=s[0] + s[13], internal_J=s[1], hourglass_J=s[2],
-                 contact_J=s[8], friction_J=s[9], damping_J=s[5] + s[10] + s[15], vehicle_spring_J=s[14],
-                 external_work_J=s[3] + s[4] + s[16])
+        _sample(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt, self.solver.damping_alpha]))
+        e = dict(time_s=self.time, step=self.step, **{k: float(v) for k, v in energy_terms(self.sums.to_numpy()).items()})
         total = sum(e[k] for k in ("kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
                                    "damping_J", "vehicle_spring_J"))
         if self.energy0 is None:   # (work done before, e.g. by an earlier stage's loads, is not this State's)
@@ -511,20 +543,20 @@ class State:
         if trace and n_steps > self.trace_max:
             raise ValueError(f"advance({n_steps}): set_trace made room for advances of up to {self.trace_max} steps")
         if self.loop == "fused":
-            _run_fused(self.pack, self.scatter, self.fw,
-                       ti.Vector([self.time, self.dt, alpha, n_steps, self.step, every, trace], ti.f64))
+            _run_fused(self.pack, self.scatter, self.fw, ti.Vector(
+                [self.time, self.dt, alpha, n_steps, self.step, every, trace, *self.trace_layout], ti.f64))
         else:
             for k in range(n_steps):
                 t = self.time + k * self.dt
                 if self.contact and (self.step + k) % every == 0:
                     _search_parallel(self.pack, self.scatter)
-                _forces_parallel(self.pack, self.scatter, self.dt, 1)
+                _forces_parallel(self.pack, self.scatter, ti.Vector([self.dt, 1.0]))
                 if self.body_names:
-                    _bodies_parallel(self.pack, self.scatter, self.fw, t, self.dt, alpha)
-                _update_parallel(self.pack, self.scatter, self.fw, t, self.dt, alpha)
+                    _bodies_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
+                _update_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
                 if trace and (self.step + k + 1) % trace == 0:
-                    _trace_now(self.pack, (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1,
-                               t + self.dt)
+                    _trace_now(self.pack, self.scatter, self.fw, self._trace_par(
+                        (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1, t + self.dt))
         self._trace_n = (self.step + n_steps) // trace - self.step // trace if trace else 0
         self.step += n_steps
         self.time += n_steps * self.dt
@@ -536,6 +568,14 @@ class State:
                 f"(t <= {self.time:.6g} s): likely causes are a load or prescribed motion too violent for the "
                 f"mesh, hourglass modes running away, or a time step too large (dt = {self.dt:.4g} s, stable "
                 f"{self.ts.dt_stable:.4g} s)", self.step, self.time)
+
+
+def energy_terms(s):
+    """Energy terms (J) from the sums of an energy sample (_sample's, the last axis: one sample or many)."""
+    s = np.asarray(s)
+    return dict(kinetic_J=s[..., 0] + s[..., 13], internal_J=s[..., 1], hourglass_J=s[..., 2], contact_J=s[..., 8],
+                friction_J=s[..., 9], damping_J=s[..., 5] + s[..., 10] + s[..., 15], vehicle_spring_J=s[..., 14],
+                external_work_J=s[..., 3] + s[..., 4] + s[..., 16])
 
 
 ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
@@ -1073,10 +1113,10 @@ def contact_search(st: ti.template()):
 
 
 @ti.func
-def trace_row(st: ti.template(), row, step, t):
-    """Trace row ``row`` (State.set_trace) after step ``step`` at time t."""
+def trace_row(st: ti.template(), scatter: ti.template(), fw: ti.template(), row, step, t, dt, alpha, n_hot, groups):
+    """Trace row ``row`` (State.set_trace) after step ``step`` at time t: n_hot hot-spot elements, and with
+    groups >= 0 an energy sample with the momentum and the node groups' reactions and position sums."""
     nb = st.rb.shape[0]
-    n_hot = (st.trace.shape[1] - 3 - 2 * nb) // 4
     st.trace[row, 0] = ti.cast(step, ti.f64)
     st.trace[row, 1] = t
     w = 0.0
@@ -1098,21 +1138,33 @@ def trace_row(st: ti.template(), row, step, t):
             s = hex8.surface_stress(st, st.trace_el[h])
             for c in ti.static(range(4)):
                 st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
+    if groups >= 0:
+        c0 = 3 + 2 * nb + 4 * n_hot
+        ti.loop_config(serialize=True)
+        for k in range(N_SUMS + 6 + 6 * groups):
+            st.trace[row, c0 + k] = 0.0
+        sample_sums(st, scatter, fw, t, dt, alpha, row, c0 + N_SUMS + 3)
+        ti.loop_config(serialize=True)
+        for k in range(N_SUMS + 3):
+            st.trace[row, c0 + k] = st.sums[k]
 
 
 @ti.kernel
-def _trace_now(st: Pack, row: ti.i32, step: ti.i32, t: ti.f64):
-    trace_row(st, row, step, t)
+def _trace_now(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(7, ti.f64)):
+    """par = row, step, t, dt, alpha, hot-spot elements, node groups (State._trace_par)."""
+    trace_row(st, scatter, fw, ti.cast(par[0], ti.i32), ti.cast(par[1], ti.i32), par[2], par[3], par[4],
+              ti.cast(par[5], ti.i32), ti.cast(par[6], ti.i32))
 
 
 @ti.kernel
-def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(7, ti.f64)):
-    """par = t0, dt, alpha, n_steps, step0, search_every, trace_every (0: none), the counts exact in f64 (one
-    vector: an x64 kernel takes at most 64 argument slots, an array or a vector one each, and the pack has
-    most of them)."""
+def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(9, ti.f64)):
+    """par = t0, dt, alpha, n_steps, step0, search_every, trace_every (0: none), the trace's hot-spot elements
+    and node groups (State.trace_layout), the counts exact in f64 (one vector: an x64 kernel takes at most 64
+    argument slots, an array or a vector one each, and the pack has most of them)."""
     t0, dt, alpha = par[0], par[1], par[2]
     n_steps, step0, search_every, trace_every = (ti.cast(par[3], ti.i32), ti.cast(par[4], ti.i32),
                                                  ti.cast(par[5], ti.i32), ti.cast(par[6], ti.i32))
+    n_hot, groups = ti.cast(par[7], ti.i32), ti.cast(par[8], ti.i32)
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
@@ -1126,15 +1178,17 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
         for f in range(st.fib.shape[0]):
             fibre_update(st, scatter, fw, f, t, dt, alpha)
         if trace_every > 0 and (step0 + s + 1) % trace_every == 0:
-            trace_row(st, (step0 + s + 1) // trace_every - step0 // trace_every - 1, step0 + s + 1, t + dt)
+            trace_row(st, scatter, fw, (step0 + s + 1) // trace_every - step0 // trace_every - 1, step0 + s + 1,
+                      t + dt, dt, alpha, n_hot, groups)
 
 
 @ti.kernel
-def _forces_parallel(st: Pack, scatter: ti.template(), dt: ti.f64, commit: ti.i32):
+def _forces_parallel(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
+    """par = dt, commit (0 or 1)."""
     for e in range(st.conn.shape[0]):
         element_forces_checked(st, scatter, e)
     for k in range(st.sl_node.shape[0]):
-        contact_force(st, k, dt, commit)
+        contact_force(st, k, par[0], ti.cast(par[1], ti.i32))
 
 
 @ti.kernel
@@ -1149,14 +1203,14 @@ def _search_parallel(st: Pack, scatter: ti.template()):
 
 
 @ti.kernel
-def _bodies_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
-    bodies_step(st, scatter, fw, t, dt, alpha)
+def _bodies_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
+    bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
 
 
 @ti.kernel
-def _update_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+def _update_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
     for f in range(st.fib.shape[0]):
-        fibre_update(st, scatter, fw, f, t, dt, alpha)
+        fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
 
 
 @ti.kernel
@@ -1183,9 +1237,9 @@ def _node_external(st: Pack, scatter: ti.template(), t: ti.f64):
 
 
 @ti.kernel
-def _half_step_back(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64):
+def _half_step_back(st: Pack, scatter: ti.template(), fw: ti.template(), td: ti.types.vector(2, ti.f64)):
     for f in range(st.fib.shape[0]):
-        fibre_kinetic(st, scatter, fw, f, t, dt, 0.0, True)
+        fibre_kinetic(st, scatter, fw, f, td[0], td[1], 0.0, True)
 
 
 @ti.kernel
@@ -1195,11 +1249,13 @@ def _eval_elements(st: Pack, scatter: ti.template()):
         st.w_el[e][0], st.w_el[e][1], st.sigma[e] = wi, wh, sig
 
 
-@ti.kernel
-def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: ti.f64, alpha: ti.f64):
+@ti.func
+def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t, dt, alpha, row, cm):
     """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u, W_contact (stored),
     W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2, rigid-body
-    kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]."""
+    kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]; with
+    row >= 0 also into trace row ``row`` from column cm: the momentum sum m v, then per node group
+    (trace_grp) its reaction f_int - f_ext and the sum of its positions."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
@@ -1229,6 +1285,13 @@ def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: 
         u = st.x[i] - st.X[i]
         st.sums[6] += u.dot(fint)
         st.sums[7] += mi * u.dot(u)
+        if row >= 0:
+            g = st.trace_grp[i]
+            for c in ti.static(range(3)):
+                st.trace[row, cm + c] += mi * st.v[i][c]
+                if g >= 0:
+                    st.trace[row, cm + 3 + 6 * g + c] += fint[c] - fext[c]
+                    st.trace[row, cm + 6 + 6 * g + c] += st.x[i][c]
     for b in range(st.rb.shape[0]):   # full-step velocity v_n = v_{n-1/2} + dt/2 a_n, as for the nodes
         vb = st.rb[b][1] + 0.5 * dt * (st.rb[b][2] / st.rb_par[b][4] - alpha * st.rb[b][1])
         st.sums[13] += 0.5 * st.rb_par[b][0] * vb ** 2
@@ -1238,3 +1301,9 @@ def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), t: ti.f64, dt: 
         st.sums[14] += 0.5 * st.sd[s][2] * d ** 2 - st.sd[s][4] * d
     st.sums[15] += st.sums[N_SUMS]
     st.sums[16] += st.sums[N_SUMS + 1] + st.sums[N_SUMS + 2]
+
+
+@ti.kernel
+def _sample(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
+    """The energy sample (sample_sums) at time, step, damping = tda."""
+    sample_sums(st, scatter, fw, tda[0], tda[1], tda[2], -1, 0)

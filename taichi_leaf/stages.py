@@ -38,6 +38,8 @@ from .spring import (Leaf, SNCurve, Spring, build_mesh, centre_gaps, rate_steppe
                      spring_mass, surface_height)
 
 SAMPLES_PER_CYCLE = 200      # stand record points per cycle (each a whole number of time steps apart)
+STAND_CHUNK = 10             # record points per energy sample of a stand run (checks, energy.csv, VTU)
+STAND_VTU_EVERY = max(1, DEFAULT_VTU_EVERY // STAND_CHUNK)     # energy samples per VTU step: 20 a cycle
 # Quasi-static stages' fibre mass scaling (mass_scaling): this target or what the spring allows
 # (Solver.fibre_scaling_fit); default spring: file mesh 2.0 us (unscaled 0.90), study mesh 5.0 us (1.81).
 QUASI_STATIC_FIBRE_DT = 5.0e-6
@@ -447,30 +449,42 @@ def _check_stand(amplitude, frequency, cycles):
 
 
 class StandRecord:
-    """The stand record, one row per sample (ROW). Streamed to ``csv`` (force_deflection.csv: deflection_m,
-    force_N, time_s) if given; kept in memory only the rows from ``last_from`` on (the last cycle: loop
-    area, stiffness), the peak strain energy and, with ``keep``, the whole history (the diagnosis fits it):
-    memory independent of the number of cycles."""
+    """The stand record, one row per sample (ROW), taken in the step loop (``State.set_trace`` with the clamp
+    nodes as a group: ``trace`` sets it up for ``every`` steps in advances of up to ``max_steps``). Streamed to
+    ``csv`` (force_deflection.csv: deflection_m, force_N, time_s) if given; kept in memory only the rows from
+    ``last_from`` on (the last cycle: loop area, stiffness), the peak strain energy and, with ``keep``, the
+    whole history (the diagnosis fits it): memory independent of the number of cycles. ``record(st, e)``
+    takes the rows of the last advance (run's on_sample)."""
 
     ROW = ("time_s", "deflection_m", "force_N", "friction_J", "damping_J", "strain_J", "kinetic_J", "external_work_J",
            "momentum_z_Ns")
 
-    def __init__(self, clamp, d0, last_from, csv=None, keep=False):
-        self.clamp, self.d0, self.last_from, self.csv = clamp, d0, last_from, csv
+    def __init__(self, st, every, max_steps, last_from, csv=None, keep=False):
+        clamp = np.unique(np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]]))
+        st.set_trace(every, max_steps, nodes=[clamp])
+        self.n, self.z0 = len(clamp), st.positions()[clamp, 2].mean()
+        self.last_from, self.csv = last_from, csv
         self.last, self.history = [], [] if keep else None
         self.strain_max = -math.inf
 
-    def __call__(self, st, e):
-        row = (st.time, float(st.displacements()[self.clamp, 2].mean() - self.d0), clamp_force(st), e["friction_J"],
-               e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"],
-               e["external_work_J"], momentum_z(st))
-        if self.csv:
-            self.csv.append((row[1], row[2], row[0]))
-        if self.history is not None:
-            self.history.append(row)
-        if row[0] >= self.last_from:
-            self.last.append(row)
-        self.strain_max = max(self.strain_max, row[5])
+    def rows(self, st, rows):
+        """ROW tuples of trace rows: deflection = the clamp nodes' mean z from the start, force = their
+        z reaction (net upward clamp force, ``clamp_force``), momentum = ``momentum_z``."""
+        f = st.trace_fields(rows)
+        e = f["energies"]
+        return np.column_stack([f["time_s"], f["position_sum"][:, 0, 2] / self.n - self.z0, f["reaction"][:, 0, 2],
+                                e["friction_J"], e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"],
+                                e["kinetic_J"], e["external_work_J"], f["momentum"][:, 2]])
+
+    def __call__(self, st, e=None, rows=None):
+        for row in map(tuple, self.rows(st, st.trace_rows() if rows is None else rows)):
+            if self.csv:
+                self.csv.append((row[1], row[2], row[0]))
+            if self.history is not None:
+                self.history.append(row)
+            if row[0] >= self.last_from:
+                self.last.append(row)
+            self.strain_max = max(self.strain_max, row[5])
 
     def checkpoint(self):
         arrays = dict(last=np.array(self.last).reshape(-1, len(self.ROW)))
@@ -503,14 +517,13 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
         raise ValueError(f"frequency={frequency!r} Hz: a cycle must span samples_per_cycle={samples_per_cycle} time "
                          f"steps of {dt:.3g} s: at most {1 / (samples_per_cycle * dt):.4g} Hz")
     every = max(1, int(round(1.0 / (frequency * samples_per_cycle * dt))))
-    solver = replace(pre.solver, damping_alpha=damping_alpha, energy_every=every)
+    solver = replace(pre.solver, damping_alpha=damping_alpha, energy_every=every * STAND_CHUNK)
     st = _continue(pre, motion, friction, solver)
-    clamp = np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
     duration = t_ramp + cycles / frequency
-    record = StandRecord(clamp, st.displacements()[clamp, 2].mean(), duration - 1.0 / frequency - 0.5 * every * dt,
-                         csv, keep_history)
+    record = StandRecord(st, every, every * STAND_CHUNK, duration - 1.0 / frequency - 0.5 * every * dt, csv,
+                         keep_history)
     if resume is None:
-        record(st, st.energies())
+        record(st, rows=st.trace_now()[None])
     else:
         record.restore(*resume.part("stand"))
     return st, duration, t_ramp, every, record.history, record
@@ -603,7 +616,7 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
         if checkpoints:
             checkpoints.parts["stand"] = record.checkpoint
         t0 = time.perf_counter()
-        status, _ = run(st, duration, out_dir=out_dir, vtu_every=DEFAULT_VTU_EVERY if out_dir else None,
+        status, _ = run(st, duration, out_dir=out_dir, vtu_every=STAND_VTU_EVERY if out_dir else None,
                         progress=progress, on_sample=record, label="stand", checkpoints=checkpoints, resume=resume)
         wall = time.perf_counter() - t0
     finally:
@@ -644,10 +657,9 @@ def stand_random(pre, time_s, deflection_m, offset=0.0, friction=None, t_ramp=0.
                                            offset + (fade * (d - d.mean()))[1:]])))
     dt = pre.state.dt
     every = max(1, int(round(1.0 / (sample_hz * dt))))
-    st = _continue(pre, motion, friction, replace(pre.solver, damping_alpha=0.0, energy_every=every))
-    clamp = np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
-    record = StandRecord(clamp, st.displacements()[clamp, 2].mean(), t_ramp + fade_s)
-    record(st, st.energies())
+    st = _continue(pre, motion, friction, replace(pre.solver, damping_alpha=0.0, energy_every=every * STAND_CHUNK))
+    record = StandRecord(st, every, every * STAND_CHUNK, t_ramp + fade_s)
+    record(st, rows=st.trace_now()[None])
     t0 = time.perf_counter()
     run(st, t_ramp + t[-1], progress=progress, on_sample=record, label="stand random")
     rows = np.array(record.last)

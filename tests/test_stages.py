@@ -303,3 +303,36 @@ def test_bench_stand_cli_runs_unscaled_and_scaled_on_the_same_stroke(stand_prelo
     # (50 Hz, 1/6 of the first mode: inertia 4 % of the clamp force; the 1 % check is the test above at 20 Hz)
     assert none["loop_area_change_percent"] == 0.0 and abs(auto["loop_area_change_percent"]) < 2.0
     assert main(["bench", "--stand", "--help"]) == 0 and "--amplitude" in capsys.readouterr().out
+
+
+def test_stand_record_traced_in_the_step_loop_equals_the_state_read_from_python(stand_preloaded):
+    """The stand record (StandRecord) is taken inside the step loop (State.set_trace with the clamp nodes as a
+    group). After every sample interval, the row against the same State read from Python (positions,
+    clamp_force = the clamp's z reactions, energies, momentum_z), graphite-greased leaves sliding, 40 samples
+    over the ramp and the first sixth of a 40 Hz stroke: to round-off of each column's largest term, 1e-12
+    (sums in other orders), the energies of the largest energy; the force to 1e-10 of the clamp nodes' summed
+    |f_z| (observed 5e-12: each nodal force is itself a sum of element and contact forces of the prestressed
+    stack, some ten times larger, added in another order by the two kernels). (Reading from Python
+    evaluates the elements and contacts again, which moves the warm starts of the next steps: the comparison
+    is of one state, not of two runs.)"""
+    motion, _ = stages.stand_motion(1e-3, 40.0, 1, 1e-3, 0.002)
+    st = stages._continue(stand_preloaded, motion, friction_preset("graphite_grease"), stand_preloaded.solver)
+    every, n = 150, 40
+    record = stages.StandRecord(st, every, every, last_from=0.0, keep=True)
+    clamp = np.unique(np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]]))
+    z0 = st.positions()[clamp, 2].mean()
+    ref, terms = [], []
+    for _ in range(n):
+        st.advance(every)
+        record(st)
+        e = st.energies()
+        ref.append((st.time, st.positions()[clamp, 2].mean() - z0, stages.clamp_force(st), e["friction_J"],
+                    e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"],
+                    e["external_work_J"], stages.momentum_z(st)))
+        terms.append(np.abs(st.internal_forces()[clamp, 2]).sum())
+    ref, got = np.array(ref), np.array(record.history)
+    assert got.shape == ref.shape and ref[-1, 3] > 0 and np.ptp(ref[:, 1]) > 1e-4   # sliding, moving
+    scale = np.abs(ref).max(axis=0)
+    scale[3:8] = scale[3:8].max()
+    scale[2] = 1e2 * max(terms)
+    assert np.all(np.abs(got - ref) <= 1e-12 * scale), np.abs(got - ref).max(axis=0) / scale
