@@ -531,16 +531,11 @@ class StandModel:
             if r["status"] != "done":       # stopped by SIGINT / SIGTERM: a partial run must not enter the cache
                 interrupt.reraise()
             h = r["history"]
-            t, d = h["time_s"], h["deflection_m"]
-            F = work_averaged_force(t, d, h["force_N"], h["external_work_J"], self.reversals())
-            self._runs[key] = (t, d, F, np.gradient(d, t))
+            t, d = h["time_s"], h["deflection_m"]      # (interval means: the chatter does not alias, StandRecord)
+            self._runs[key] = (t, d, h["force_N"], np.gradient(d, t))
             self.stats["stand_runs"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
         return self._runs[key]
-
-    def reversals(self):
-        """Times of the clamp motion's reversals (stages.stand_motion: its low points and tops)."""
-        return self.rec.t_ramp + np.arange(2 * self.cfg["cycles"] + 1) / (2 * self.cfg["frequency"])
 
     def window(self, cycles):
         """Indices of the time grid up to the end of the first ``cycles`` cycles."""
@@ -739,23 +734,6 @@ def road_noise_floor(prob):
             dof += 2 * int(band.sum())
     return dict(nrmse=math.sqrt(ss / n_tot), method="spectrum", dof=dof, dof_eff=float(dof), rho=0.0,
                 band_hz=[NOISE_BAND_HZ, NOISE_BAND_TOP * prob.parts[0][1].fs / 2])
-
-
-def work_averaged_force(t, d, F, W, reversals, small=0.05):
-    """The clamp force averaged over each sample interval, dW / dd (W the clamp's external work, integrated
-    every time step: the force weighted by the clamp velocity), at the intervals' mid-times, back on the
-    sample times t. Point samples alias the contact's stick-slip chatter (near 50 kHz, up to 15 % of the
-    range with mu_s > mu_k: stages.stand_test); the average does not. Where the quotient is ill-posed (an
-    interval with a reversal of the motion, or |dd| below ``small`` x its largest) it is interpolated from
-    its neighbours (held before the first and after the last well-posed one)."""
-    dd, dW, tm = np.diff(d), np.diff(W), 0.5 * (t[1:] + t[:-1])
-    straddle = np.zeros(len(dd), bool)
-    i = np.searchsorted(t, reversals)
-    straddle[np.clip(i[(i > 0) & (i < len(t))] - 1, 0, len(dd) - 1)] = True
-    ok = (np.abs(dd) > small * np.abs(dd).max()) & ~straddle
-    if ok.sum() < 2:
-        return F
-    return np.interp(t, tm[ok], dW[ok] / dd[ok])
 
 
 def model_key(rec, times, road=None):

@@ -426,8 +426,10 @@ class State:
         every row also raises the running peak of every element's surface von Mises (``stress_peak``). With
         ``nodes`` (a list of disjoint node-id groups, may be empty) each row is also an energy sample
         (``energies``' sums), the momentum (sum of m v) and per group its reaction (as ``reaction``) and the sum
-        of its nodes' positions. (Sampling from Python, a few launches and host copies a sample, cost as much
-        as 50 steps of a road run and 100 of a small stand.)"""
+        of its nodes' positions, both at the row's state and as means over the steps since the previous row (the
+        forces and positions every step used: a box-car anti-aliasing filter, as a load cell's, against the
+        contact's kHz chatter that point samples alias). (Sampling from Python, a few launches and host copies a
+        sample, cost as much as 50 steps of a road run and 100 of a small stand.)"""
         if int(every) != every or every < 1 or int(max_steps) != max_steps or max_steps < 1:
             raise ValueError(f"set_trace(every={every!r}, max_steps={max_steps!r}): two integers >= 1")
         elements = np.asarray(elements, np.int32).ravel()
@@ -441,10 +443,13 @@ class State:
                 raise ValueError(f"set_trace nodes[{g}]: a node twice, or in two groups")
             grp[ids] = g
         groups = -1 if nodes is None else len(nodes)
-        rows = int(max_steps) // int(every) + 2        # + the row of trace_now
+        rows = int(max_steps) // int(every) + 3        # + the row of trace_now and the groups' window sums
         # (a State without rigid bodies has one idle row in its body array: its columns are traced too)
-        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements) + (0 if groups < 0 else N_SUMS + 6 + 6 * groups)
+        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements) + (0 if groups < 0 else N_SUMS + 7 + 12 * groups)
         self.arrays["trace"] = self.trace = ti.ndarray(ti.f64, (rows, width))
+        init = np.zeros((rows, width))
+        init[-1, 0] = self.step     # the last row sums the groups over the window of steps that starts now
+        self.trace.from_numpy(init)
         self.arrays["trace_el"] = self.trace_el = ti.ndarray(ti.i32, max(1, len(elements)))
         self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))
         self.trace_grp.from_numpy(grp)
@@ -454,8 +459,11 @@ class State:
 
     def trace_fields(self, rows):
         """Named columns of trace rows (``set_trace``): step, time_s, friction_J, bodies {name: (u, v)}, hot
-        (rows, elements, 4) and, for sampled rows, energies (``energy_terms``), momentum (rows, 3), reaction
-        and position_sum (rows, groups, 3)."""
+        (rows, elements, 4) and, with node groups, energies (``energy_terms``), momentum (rows, 3), reaction
+        and position_sum (rows, groups, 3) at the row's state, and their means over the row's window
+        (reaction_mean, position_sum_mean: the forces at the start of each of its window_steps steps, the
+        positions they were taken at, centred at window_time_s; a row without a window, trace_now's at the
+        start, repeats its state's)."""
         rows = np.atleast_2d(rows)
         n_hot, groups = self.trace_layout
         nb = self.rb.shape[0]
@@ -464,9 +472,12 @@ class State:
                    bodies={n: (rows[:, 3 + 2 * j], rows[:, 4 + 2 * j]) for j, n in enumerate(self.body_names)},
                    hot=rows[:, 3 + 2 * nb:c].reshape(len(rows), n_hot, 4))
         if groups >= 0:
-            g = rows[:, c + N_SUMS + 6:].reshape(len(rows), groups, 6)
+            g = rows[:, c + N_SUMS + 7:].reshape(len(rows), groups, 12)
+            steps = rows[:, c + N_SUMS + 6]
             out.update(energies=energy_terms(rows[:, c:c + N_SUMS + 3]), momentum=rows[:, c + N_SUMS + 3:c + N_SUMS + 6],
-                       reaction=g[:, :, :3], position_sum=g[:, :, 3:])
+                       reaction=g[:, :, :3], position_sum=g[:, :, 3:6], window_steps=np.round(steps).astype(np.int64),
+                       window_time_s=rows[:, 1] - np.where(steps > 0, 0.5 * (steps + 1), 0.0) * self.dt, reaction_mean=g[:, :, 6:9],
+                       position_sum_mean=g[:, :, 9:])
         return out
 
     def trace_rows(self):
@@ -486,7 +497,7 @@ class State:
     def trace_now(self):
         """The trace row of the current state (``set_trace``'s columns)."""
         self._start()
-        last = self.trace.shape[0] - 1
+        last = self.trace.shape[0] - 2     # (the last row is the groups' window sums)
         _trace_now(self.pack, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
         return self.trace.to_numpy()[last]
 
@@ -963,6 +974,15 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
     alpha vbar^T M* vbar over the free and linked nodes.
     """
     ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, True)
+    for a in ti.static(range(fw)):    # the traced node groups' window sums (set_trace), before the update
+        i = ids[a]
+        if i >= 0:
+            g = st.trace_grp[i]
+            if g >= 0:
+                acc = st.trace.shape[0] - 1
+                for c in ti.static(range(3)):
+                    st.trace[acc, 1 + 6 * g + c] -= r[a, c]
+                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
     W = ti.Matrix.zero(ti.f64, fw, 3)        # per node: external, prescribed-motion and damping work
@@ -1141,12 +1161,24 @@ def trace_row(st: ti.template(), scatter: ti.template(), fw: ti.template(), row,
     if groups >= 0:
         c0 = 3 + 2 * nb + 4 * n_hot
         ti.loop_config(serialize=True)
-        for k in range(N_SUMS + 6 + 6 * groups):
+        for k in range(N_SUMS + 7 + 12 * groups):
             st.trace[row, c0 + k] = 0.0
         sample_sums(st, scatter, fw, t, dt, alpha, row, c0 + N_SUMS + 3)
         ti.loop_config(serialize=True)
         for k in range(N_SUMS + 3):
             st.trace[row, c0 + k] = st.sums[k]
+        acc = st.trace.shape[0] - 1
+        n_win = step - ti.cast(st.trace[acc, 0], ti.i32)
+        st.trace[row, c0 + N_SUMS + 6] = ti.cast(n_win, ti.f64)
+        ti.loop_config(serialize=True)
+        for k in range(6 * groups):
+            g, c = k // 6, k % 6
+            mean = st.trace[row, c0 + N_SUMS + 7 + 12 * g + c]      # no window: the state's own
+            if n_win > 0:
+                mean = st.trace[acc, 1 + k] / n_win
+            st.trace[row, c0 + N_SUMS + 13 + 12 * g + c] = mean
+            st.trace[acc, 1 + k] = 0.0
+        st.trace[acc, 0] = ti.cast(step, ti.f64)
 
 
 @ti.kernel
@@ -1255,7 +1287,7 @@ def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
     W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2, rigid-body
     kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]; with
     row >= 0 also into trace row ``row`` from column cm: the momentum sum m v, then per node group
-    (trace_grp) its reaction f_int - f_ext and the sum of its positions."""
+    (trace_grp) its reaction f_int - f_ext and the sum of its positions (12 columns a group)."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
@@ -1290,8 +1322,8 @@ def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
             for c in ti.static(range(3)):
                 st.trace[row, cm + c] += mi * st.v[i][c]
                 if g >= 0:
-                    st.trace[row, cm + 3 + 6 * g + c] += fint[c] - fext[c]
-                    st.trace[row, cm + 6 + 6 * g + c] += st.x[i][c]
+                    st.trace[row, cm + 4 + 12 * g + c] += fint[c] - fext[c]
+                    st.trace[row, cm + 7 + 12 * g + c] += st.x[i][c]
     for b in range(st.rb.shape[0]):   # full-step velocity v_n = v_{n-1/2} + dt/2 a_n, as for the nodes
         vb = st.rb[b][1] + 0.5 * dt * (st.rb[b][2] / st.rb_par[b][4] - alpha * st.rb[b][1])
         st.sums[13] += 0.5 * st.rb_par[b][0] * vb ** 2

@@ -469,10 +469,13 @@ class StandRecord:
 
     def rows(self, st, rows):
         """ROW tuples of trace rows: deflection = the clamp nodes' mean z from the start, force = their
-        z reaction (net upward clamp force, ``clamp_force``), momentum = ``momentum_z``."""
+        z reaction (net upward clamp force, ``clamp_force``), both means over the sample interval at its
+        centre time (``State.trace_fields``: a load cell's box-car anti-aliasing; point samples alias the
+        contact's kHz chatter into the loop), the energies and momentum (``momentum_z``) at the row's end."""
         f = st.trace_fields(rows)
         e = f["energies"]
-        return np.column_stack([f["time_s"], f["position_sum"][:, 0, 2] / self.n - self.z0, f["reaction"][:, 0, 2],
+        return np.column_stack([f["window_time_s"], f["position_sum_mean"][:, 0, 2] / self.n - self.z0,
+                                f["reaction_mean"][:, 0, 2],
                                 e["friction_J"], e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"],
                                 e["kinetic_J"], e["external_work_J"], f["momentum"][:, 2]])
 
@@ -520,7 +523,9 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
     solver = replace(pre.solver, damping_alpha=damping_alpha, energy_every=every * STAND_CHUNK)
     st = _continue(pre, motion, friction, solver)
     duration = t_ramp + cycles / frequency
-    record = StandRecord(st, every, every * STAND_CHUNK, duration - 1.0 / frequency - 0.5 * every * dt, csv,
+    # the last cycle's rows from its first: rows are every * dt apart, their (window) times (every + 1) dt / 2
+    # before the step they end at
+    record = StandRecord(st, every, every * STAND_CHUNK, duration - 1.0 / frequency - (every + 0.5) * dt, csv,
                          keep_history)
     if resume is None:
         record(st, rows=st.trace_now()[None])
@@ -532,8 +537,9 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
 def reversal_stiffness(d, f, share=0.05, cutoff=20.0):
     """Slope (N/m) of the loop right after its reversals, from one closed cycle sampled uniformly (d, f).
     The force is first low-passed at ``cutoff`` times the cycle frequency (4th-order Butterworth, zero
-    phase, the cycle repeated periodically around itself): the sampled clamp force carries aliased
-    kHz chatter of a few % of its amplitude, which a local slope over a few samples would follow. Then a
+    phase, the cycle repeated periodically around itself): the record (interval means) still carries the
+    stack's ringing, which a local slope over a few samples would follow (frictionless stand_small at
+    +-0.1 mm: within 0.1 % of the dynamic stiffness filtered, 0.1-0.6 % unfiltered). Then a
     least-squares line through each branch's samples within ``share`` of the stroke from its turning
     point (the top reversal's descending branch, the bottom one's ascending); the mean of the two. With
     friction it is the stuck stack's tangent before the leaves slip again; without, the rate itself."""
@@ -590,10 +596,10 @@ def stand_test(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, t
     A run stopped by SIGINT / SIGTERM returns status 'interrupted' with the last-cycle values None.
     Returns dict: status, loop_area_J (last cycle: the integral of clamp force over deflection taken every
     step, i.e. the run's external work, as the stand has no other loads), loop_area_sampled_J
-    (np.trapezoid of the sampled record: with mu_s > mu_k the clamp force chatters near 50 kHz, +-15 % of
-    its range, and the record aliases it: 200 to 1000 samples per cycle put it 1 to 10 % off),
+    (np.trapezoid of the record: with mu_s > mu_k the clamp force chatters near 50 kHz, +-15 % of its
+    range; the record's interval means (``StandRecord``) do not alias it, point samples were 1 to 10 % off),
     friction_J_cycle, damping_J_cycle (contact and mass damping), secant_stiffness_N_m (force range /
-    deflection range of the record, last cycle: its peaks follow that chatter), dynamic_stiffness_N_m
+    deflection range of the record, last cycle), dynamic_stiffness_N_m
     (first harmonic of force / amplitude, a least-squares fit: robust), loss_angle_deg, loss_factor (its
     tangent), reversal_stiffness_N_m (``reversal_stiffness``), force_amplitude_N, inertial_amplitude_N and
     inertial_ratio (first harmonic of the momentum's rate, and over the force's), wall_s,

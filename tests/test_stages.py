@@ -305,34 +305,72 @@ def test_bench_stand_cli_runs_unscaled_and_scaled_on_the_same_stroke(stand_prelo
     assert main(["bench", "--stand", "--help"]) == 0 and "--amplitude" in capsys.readouterr().out
 
 
-def test_stand_record_traced_in_the_step_loop_equals_the_state_read_from_python(stand_preloaded):
+def test_stand_trace_rows_equal_the_state_read_from_python(stand_preloaded):
     """The stand record (StandRecord) is taken inside the step loop (State.set_trace with the clamp nodes as a
-    group). After every sample interval, the row against the same State read from Python (positions,
-    clamp_force = the clamp's z reactions, energies, momentum_z), graphite-greased leaves sliding, 40 samples
-    over the ramp and the first sixth of a 40 Hz stroke: to round-off of each column's largest term, 1e-12
-    (sums in other orders), the energies of the largest energy; the force to 1e-10 of the clamp nodes' summed
-    |f_z| (observed 5e-12: each nodal force is itself a sum of element and contact forces of the prestressed
-    stack, some ten times larger, added in another order by the two kernels). (Reading from Python
-    evaluates the elements and contacts again, which moves the warm starts of the next steps: the comparison
-    is of one state, not of two runs.)"""
+    group). After every sample interval, the trace row's state columns against the same State read from
+    Python (clamp positions, clamp_force = the clamp's z reactions, energies, momentum_z), graphite-greased
+    leaves sliding, 40 samples over the ramp and the first sixth of a 40 Hz stroke: to round-off of each
+    column's largest term, 1e-12 (sums in other orders), the energies of the largest energy; the force to 1e-10
+    of the clamp nodes' summed |f_z| (observed 5e-12: each nodal force is itself a sum of element and contact
+    forces of the prestressed stack, some ten times larger, added in another order by the two kernels).
+    (Reading from Python evaluates the elements and contacts again, which moves the warm starts of the next
+    steps: the comparison is of one state, not of two runs.)"""
     motion, _ = stages.stand_motion(1e-3, 40.0, 1, 1e-3, 0.002)
     st = stages._continue(stand_preloaded, motion, friction_preset("graphite_grease"), stand_preloaded.solver)
     every, n = 150, 40
     record = stages.StandRecord(st, every, every, last_from=0.0, keep=True)
     clamp = np.unique(np.concatenate([st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]]))
-    z0 = st.positions()[clamp, 2].mean()
-    ref, terms = [], []
+    ref, got, terms = [], [], []
     for _ in range(n):
         st.advance(every)
+        f = st.trace_fields(st.trace_rows())
         record(st)
-        e = st.energies()
-        ref.append((st.time, st.positions()[clamp, 2].mean() - z0, stages.clamp_force(st), e["friction_J"],
+        e, ef = st.energies(), f["energies"]
+        ref.append((st.time, st.positions()[clamp, 2].sum(), stages.clamp_force(st), e["friction_J"],
                     e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"], e["kinetic_J"],
                     e["external_work_J"], stages.momentum_z(st)))
+        got.append((f["time_s"][0], f["position_sum"][0, 0, 2], f["reaction"][0, 0, 2], ef["friction_J"][0],
+                    ef["damping_J"][0], (ef["internal_J"] + ef["hourglass_J"] + ef["contact_J"])[0],
+                    ef["kinetic_J"][0], ef["external_work_J"][0], f["momentum"][0, 2]))
         terms.append(np.abs(st.internal_forces()[clamp, 2]).sum())
-    ref, got = np.array(ref), np.array(record.history)
-    assert got.shape == ref.shape and ref[-1, 3] > 0 and np.ptp(ref[:, 1]) > 1e-4   # sliding, moving
+    ref, got = np.array(ref), np.array(got)
+    assert ref[-1, 3] > 0 and np.ptp(ref[:, 1]) > 1e-4 * len(clamp)       # sliding, moving
     scale = np.abs(ref).max(axis=0)
     scale[3:8] = scale[3:8].max()
     scale[2] = 1e2 * max(terms)
     assert np.all(np.abs(got - ref) <= 1e-12 * scale), np.abs(got - ref).max(axis=0) / scale
+    # the record takes its energies and momentum from these rows
+    assert np.array_equal(np.array(record.history)[:, 3:], got[:, 3:])
+
+
+def test_stand_record_is_the_mean_of_every_step_over_its_sample_interval(stand_preloaded):
+    """The record's deflection and force are means over each sample interval of the clamp's positions and
+    reactions at the start of every step (a box-car anti-aliasing filter), at the interval's centre time.
+    Checked on two twin frictionless runs of one stroke: one traced every step, whose one-step window holds
+    the force at the positions the step started from, i.e. the previous row's state (to the 1e-10 of the
+    clamp's summed |f_z| of the test above: the row's state is evaluated anew, from other warm starts), and one
+    traced every 7 steps, whose means equal the means of the first's rows over the same steps (1e-10 again:
+    the two runs differ only in how often the rows re-evaluate the state, without friction a round-off
+    matter). Frictionless because a stick/slip decision on round-off would part the twins by more."""
+    motion, _ = stages.stand_motion(1e-3, 40.0, 1, 2e-3, 4e-4)     # the ramp to 1 mm in 4e-4 s: moving
+    every, n = 7, 30
+    fields = {}
+    for k in (1, every):
+        st = stages._continue(stand_preloaded, motion, Friction(0.0), stand_preloaded.solver)
+        st.set_trace(k, every * n, nodes=[st.mesh.node_sets["clamp_top"], st.mesh.node_sets["clamp_bottom"]])
+        st.advance(every * n)
+        fields[k] = st.trace_fields(st.trace_rows())
+    one, seven = fields[1], fields[every]
+    clamp_terms = np.abs(one["reaction"][:, :, 2]).sum(axis=1).max()
+    assert np.all(one["window_steps"] == 1) and np.all(seven["window_steps"] == every)
+    assert np.ptp(one["position_sum"][:, 0, 2]) > 1e-6       # the clamp moves
+    # one-step windows: the state the step started from
+    assert np.abs(one["reaction_mean"][1:] - one["reaction"][:-1]).max() <= 1e-10 * clamp_terms
+    assert np.abs(one["position_sum_mean"][1:] - one["position_sum"][:-1]).max() <= 1e-12 * np.abs(
+        one["position_sum"]).max()
+    # 7-step windows: the means of the one-step rows over the same steps, centred in time
+    for key, scale in (("reaction_mean", clamp_terms), ("position_sum_mean", np.abs(one["position_sum"]).max())):
+        means = one[key].reshape(n, every, 2, 3).mean(axis=1)
+        assert np.abs(seven[key] - means).max() <= 1e-10 * scale, (key, np.abs(seven[key] - means).max() / scale)
+    assert np.allclose(seven["window_time_s"], one["window_time_s"].reshape(n, every).mean(axis=1), rtol=0,
+                       atol=1e-9 * st.dt)

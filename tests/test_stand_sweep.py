@@ -45,10 +45,12 @@ def test_frictionless_stiffness_is_amplitude_independent_and_lossless(swept):
     # Loss factor ~0: only the contact's viscous normal damping dissipates (7e-4 measured at 1 mm), and the
     # fit sees the ramp's ringing; 0.005 is a twentieth of rusty_dry's at 1 mm.
     assert abs(small["loss_factor"]) < 0.005 and abs(large["loss_factor"]) < 0.005
-    # Near a reversal the frictionless loop is the rate itself: within 10 % (the record's aliased chatter,
-    # low-passed at 20 x the cycle frequency, is what is left over 5 % of the stroke).
+    # Near a reversal the frictionless loop is the rate itself: within the 1 % (the record is a mean
+    # over each sample interval, so the contact's kHz chatter no longer aliases into it; point samples, the
+    # record before, read 3.36e6 / 2.78e6 / 2.95e6 at 200 / 1000 / 5000 samples a cycle, +-14 %, and the box-car
+    # means 2.936e6 / 2.932e6 / 2.937e6).
     for r in (small, large):
-        assert r["reversal_stiffness_N_m"] == pytest.approx(r["dynamic_stiffness_N_m"], rel=0.10)
+        assert r["reversal_stiffness_N_m"] == pytest.approx(r["dynamic_stiffness_N_m"], rel=0.01)
 
 
 def test_friction_stiffness_falls_loop_grows_and_lock_up_lies_between_frictionless_and_bonded(swept):
