@@ -322,10 +322,12 @@ class State:
 
     def checkpoint(self):
         """(scalars, arrays) from which ``restore`` continues exactly: every array but the curve tables (inputs
-        the loads rebuild, up to 400001 points each) and the trace rows (read after each advance), the step counters and the time step (a measured one,
+        the loads rebuild, up to 400001 points each) and the trace rows (read after each advance; the node groups'
+        open window is kept), the step counters and the time step (a measured one,
         Solver.fibre_scaling_fit, may differ in its last digits when planned again)."""
-        return (dict(time=self.time, step=self.step, energy0=self.energy0, dt=self.dt),
-                {name: arr.to_numpy() for name, arr in self.arrays.items() if name not in _SCRATCH_ARRAYS})
+        arrays = {name: arr.to_numpy() for name, arr in self.arrays.items() if name not in _SCRATCH_ARRAYS}
+        arrays["trace_window"] = self.trace.to_numpy()[-1]      # the node groups' sums of the open window
+        return dict(time=self.time, step=self.step, energy0=self.energy0, dt=self.dt), arrays
 
     def restore(self, scalars, arrays):
         """Continue from a ``checkpoint`` of a State built the same way (mesh, loads, solver, contact)."""
@@ -340,6 +342,13 @@ class State:
         self.time, self.step, self.energy0 = float(scalars["time"]), int(scalars["step"]), scalars["energy0"]
         self.dt = float(scalars["dt"])
         self._started = True
+        trace = self.trace.to_numpy()
+        if arrays.get("trace_window", np.empty(0)).shape == trace[-1].shape:
+            trace[-1] = arrays["trace_window"]
+        else:       # a trace set up otherwise than the checkpointed one: its window opens here
+            trace[-1] = 0.0
+            trace[-1, 0] = self.step
+        self.trace.from_numpy(trace)
 
     def _start(self):
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""
