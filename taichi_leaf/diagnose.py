@@ -508,12 +508,14 @@ class StandModel:
         self._runs = {}
 
     def preloaded(self, clearance):
-        from .stages import preload
+        from .stages import preload, quasi_static_solver
         c = round(float(clearance), 12)
-        key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), c)
+        scaling = self.cfg.get("scaling", "auto")       # the record's [run] scaling, as `taichi-leaf run` takes it
+        key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(scaling), c)
         if key not in self.pool.preloads:
             t0 = time.perf_counter()
-            self.pool.preloads[key] = preload(replace(self.cfg["spring"], clearance=c), friction=self.cfg["friction"])
+            self.pool.preloads[key] = preload(replace(self.cfg["spring"], clearance=c), friction=self.cfg["friction"],
+                                              solver=quasi_static_solver(scaling))
             self.stats["preloads"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
         return self.pool.preloads[key]
@@ -744,8 +746,8 @@ def model_key(rec, times, road=None):
         profile = repr(road) if road is not None else hashlib.sha256(np.asarray(rec.data["road_m"]).tobytes()).hexdigest()
         return (repr(c["spring"]), repr(c["friction"]), repr(c["vehicle"]), repr(c["solver"]), c["fade"], profile,
                 *grid)
-    return (repr(c["spring"]), repr(c["friction"]), c["amplitude"], c["frequency"], c["cycles"], c["offset"],
-            rec.t_ramp, *grid)
+    return (repr(c["spring"]), repr(c["friction"]), repr(c.get("scaling", "auto")), c["amplitude"], c["frequency"],
+            c["cycles"], c["offset"], rec.t_ramp, *grid)
 
 
 def design_record(rec, run):
