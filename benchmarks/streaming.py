@@ -25,20 +25,7 @@ from taichi_leaf.study import load_road_run, static_vehicle
 from taichi_leaf.vehicle import road_run
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
-RUN = f'''[run]
-kind = "road"
-spring = "{(MESHES / 'stand_small.toml').as_posix()}"
-friction = "dry_clean"
-[road]
-class = "B"
-duration = {{duration}}
-fade = 0.1
-skip = 0.3
-[mesh]
-through_thickness = 1
-[vehicle]
-body_mass = 300.0
-'''
+RUN = MESHES / "stand_small_road_run.toml"          # its [road] duration replaced by --duration
 # the file and checkpoint code: streamed rows, the files written and read back at the end, checkpoints
 TIMED = ((io.CSVAppender, "append"), (io.CSVAppender, "extend"), (io.CSVAppender, "flush"), (io, "write_csv"),
          (io, "read_csv"), (io.VTUSeries, "write"), (State, "checkpoint"), (checkpoint.Checkpoints, "write"))
@@ -72,7 +59,9 @@ def main():
     taichi_leaf.init("cpu")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        (tmp / "road.toml").write_text(RUN.format(duration=args.duration))
+        spring = (MESHES / "stand_small.toml").as_posix()
+        (tmp / "road.toml").write_text(RUN.read_text().replace('"stand_small.toml"', f'"{spring}"').replace(
+            "duration = 1.3", f"duration = {args.duration}"))
         cfg = load_road_run(tmp / "road.toml")
         loaded = static_vehicle(cfg["spring"], cfg["friction"], cfg["vehicle"], cfg["solver"])
         spent = timers()

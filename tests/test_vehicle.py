@@ -216,21 +216,9 @@ def test_cli_road_run_file_and_study(tmp_path):
 
     from taichi_leaf.cli import main
 
-    run_file = tmp_path / "road.toml"
-    run_file.write_text(f'''[run]
-kind = "road"
-spring = "{(MESHES / 'stand_small.toml').as_posix()}"
-friction = "dry_clean"
-[road]
-class = "B"
-duration = 1.3
-fade = 0.1
-skip = 0.3
-[mesh]
-through_thickness = 1
-[vehicle]
-body_mass = 300.0
-''')
+    run_file = tmp_path / "road.toml"        # the bundled example, its spring found from tmp_path
+    run_file.write_text((MESHES / "stand_small_road_run.toml").read_text().replace(
+        'spring = "stand_small.toml"', f'spring = "{(MESHES / "stand_small.toml").as_posix()}"'))
     assert main(["run", str(run_file), "--out", str(tmp_path / "road")]) == 0
     rep = json.loads((tmp_path / "road" / "report.json").read_text())
     assert rep["comfort"]["A8_m_s2"] > 0 and rep["friction_J"] > 0
