@@ -1045,7 +1045,9 @@ def forward_selection(prob, exp, floor, progress):
         trials = []
         for name in remaining:
             names = _with(taken, name)
-            progress(f"diagnose: step {len(steps) + 1}: calibrating {' + '.join(names)} ...")
+            st = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
+            progress(f"diagnose: step {len(steps) + 1}: calibrating {' + '.join(names)} ... ({st['stand_runs'] + st['road_runs']} "
+                     f"forward runs, {st['wall_s']:.0f} s so far)")
             trial = calibrate(prob, names, exp.bounds, start=current["values"] if current else None)
             trial["added"] = name
             trials.append(trial)
@@ -1110,7 +1112,12 @@ def _flat(values):
     return {p: v for vals in values.values() for p, v in vals.items()}
 
 
-def diagnose(measured, out=None, models=None, progress=print):
+def _say(message):
+    """The diagnosis' progress lines, flushed: a redirected run shows them as it goes."""
+    print(message, flush=True)
+
+
+def diagnose(measured, out=None, models=None, progress=_say):
     """The diagnosis of a measured folder (one record or an experiment of several); writes report.json,
     report.md, comparison.csv and figures into ``out`` if given. ``models``: a Models pool to reuse (its
     cached runs). Returns the report dict."""
