@@ -62,3 +62,8 @@ def init(arch="cpu", threads=None, debug=False):
 
 def is_initialised():
     return _initialised is not None
+
+
+def initialised_arch():
+    """The ``arch`` that ``init`` was called with (None before): what worker processes start on."""
+    return _initialised[0][0] if _initialised else None

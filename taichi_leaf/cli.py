@@ -458,7 +458,7 @@ def cmd_diagnose(args):
     exp = load_experiment(args.measured)          # checked before any kernel runs
     out_dir(args.out, args.overwrite, inputs=[args.measured])
     _init(args)
-    r = diagnose(exp, args.out)
+    r = diagnose(exp, args.out, jobs=args.jobs)
     fr = r["forward_runs"]
     floor = f"{r['noise_floor']['nrmse']:.4f} ({r['noise_floor']['method']})" if r["noise_floor"] else "not estimated"
     print(f"effect: {r['effect']} {r['parameters']}; gap {r['gap_before']:.4f} -> {r['gap_after']:.4f} "
@@ -713,6 +713,8 @@ def build_parser():
                 "'Diagnosis' (example meshes/diagnose_small_run.toml).")
     p.add_argument("measured", help="folder with experiment.toml and data.csv")
     p.add_argument("--out", required=True, help="folder for report.json, report.md, figures")
+    p.add_argument("--jobs", type=_number(int), default=1,
+                   help="processes calibrating a step's candidates side by side (default 1; e.g. the cores)")
     overwrite(p)
     p.set_defaults(func=cmd_diagnose)
 

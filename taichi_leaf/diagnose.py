@@ -1034,23 +1034,74 @@ def _with(names, name):
     return [n for n in names if n not in drop] + [name]
 
 
-def forward_selection(prob, exp, floor, progress):
+_WORKER = {}     # a calibration worker process's problem, per experiment (``_calibrate_in_worker``)
+
+
+def _worker_init(arch):
+    import taichi_leaf
+    taichi_leaf.init(arch=arch, threads=1)
+
+
+def _calibrate_in_worker(exp, names, start):
+    """``calibrate`` in a worker process, on its own Models pool (kept for the process's later candidates);
+    returns (trial, the forward runs it cost)."""
+    key = repr(exp.path)
+    if key not in _WORKER:
+        _WORKER.clear()
+        _WORKER[key] = problem(exp, Models())
+    prob = _WORKER[key]
+    stats = prob.parts[0][1].stats
+    before = dict(stats)
+    trial = calibrate(prob, names, exp.bounds, start=start)
+    return trial, {k: stats[k] - before[k] for k in stats}
+
+
+def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
+    """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
+    candidate per worker process of ``pool`` at a time (the forward runs are deterministic serial loops: the
+    same trials either way, bit for bit). Returns the trials in ``remaining``'s order."""
+    stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
+    sets = [_with(taken, name) for name in remaining]
+    progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets)}"
+             + (f" on {jobs} processes" if jobs > 1 else "") + f" ... ({stats['stand_runs'] + stats['road_runs']} "
+             f"forward runs, {stats['wall_s']:.0f} s so far)")
+    if jobs == 1:
+        trials = [calibrate(prob, names, exp.bounds, start=start) for names in sets]
+    else:
+        trials = []
+        for trial, cost in pool.map(_calibrate_in_worker, [exp] * len(sets), sets, [start] * len(sets)):
+            trials.append(trial)
+            for k, v in cost.items():
+                stats[k] += v
+    for name, trial in zip(remaining, trials):
+        trial["added"] = name
+    return trials
+
+
+def forward_selection(prob, exp, floor, progress, jobs=1):
     """Effects added one at a time: every remaining candidate calibrated jointly with those taken, the best
     (BIC) taken if it beats the current model by ``evidence``, until none does or the misfit is no longer
-    significant above the noise floor. Returns (taken fit or None, steps)."""
+    significant above the noise floor. jobs > 1: the candidates of a step calibrated side by side in that
+    many processes (``_calibrations``). Returns (taken fit or None, steps)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from contextlib import nullcontext
+    from multiprocessing import get_context
+
+    import taichi_leaf
+
+    pool = (ProcessPoolExecutor(jobs, mp_context=get_context("spawn"), initializer=_worker_init,
+                                initargs=(taichi_leaf.initialised_arch() or "cpu",)) if jobs > 1 else nullcontext())
+    with pool:
+        return _forward_selection(prob, exp, floor, progress, jobs, pool)
+
+
+def _forward_selection(prob, exp, floor, progress, jobs, pool):
     current, r_cur, steps = None, prob.residual(exp.base), []
     remaining = list(exp.candidates)
     while remaining:
         taken = current["names"] if current else []
-        trials = []
-        for name in remaining:
-            names = _with(taken, name)
-            st = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
-            progress(f"diagnose: step {len(steps) + 1}: calibrating {' + '.join(names)} ... ({st['stand_runs'] + st['road_runs']} "
-                     f"forward runs, {st['wall_s']:.0f} s so far)")
-            trial = calibrate(prob, names, exp.bounds, start=current["values"] if current else None)
-            trial["added"] = name
-            trials.append(trial)
+        trials = _calibrations(prob, exp, taken, remaining, current["values"] if current else None, jobs, progress,
+                               pool)
         if floor and floor["method"] == "repeats":     # the noise's own correlation (a misfit's is larger)
             rho = floor["rho"]
             n_eff = prob.n * (1 - rho) / (1 + rho)
@@ -1117,10 +1168,13 @@ def _say(message):
     print(message, flush=True)
 
 
-def diagnose(measured, out=None, models=None, progress=_say):
+def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
     """The diagnosis of a measured folder (one record or an experiment of several); writes report.json,
     report.md, comparison.csv and figures into ``out`` if given. ``models``: a Models pool to reuse (its
-    cached runs). Returns the report dict."""
+    cached runs). jobs: processes calibrating a step's candidates side by side (``forward_selection``).
+    Returns the report dict."""
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs = {jobs!r}: must be an integer >= 1")
     exp = measured if isinstance(measured, Experiment) else load_experiment(measured)
     t0 = time.perf_counter()
     models = models if models is not None else Models()
@@ -1128,7 +1182,7 @@ def diagnose(measured, out=None, models=None, progress=_say):
     prob = problem(exp, models)
     r_base = prob.residual(exp.base)
     floor = noise_floor(prob)
-    fit, steps = forward_selection(prob, exp, floor, progress)
+    fit, steps = forward_selection(prob, exp, floor, progress, jobs)
     first = steps[0]
     n_eff = steps[-1]["n_eff"]
     r_fit = fit["residual"] if fit else r_base

@@ -253,3 +253,26 @@ def test_cli_synth_experiment_and_diagnose(tmp_path, capsys):
     rows = dg.design(exp, dg.Models(), r["noise_floor"], fits)
     assert [row["frequency"] for row in rows] == [80.0, 40.0]
     assert 1.5 < rows[0]["expected_evidence"] / rows[1]["expected_evidence"] < 3.0
+
+
+def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
+    """diagnose(jobs=2): a step's candidates calibrated in two worker processes (each its own Models pool and
+    preload, one Taichi thread) give the trials of the serial diagnosis: the forward runs are serial loops, so
+    the numbers agree to round-off (1e-9: the preload's energy sums, parallel reductions in this process,
+    differ in their last bits, and only decide when its relaxation stops checking); the report counts the
+    workers' forward runs too."""
+    run = _run_file(tmp_path, ["interleaf_friction", "viscous_damping"])
+    data = tmp_path / "m"
+    assert main(["synth", str(run), "--effect", "interleaf_friction", "--param", "mu=0.25", "--noise", "0.002",
+                 "--out", str(data)]) == 0
+    exp = dg.load_experiment(data)
+    serial, side = dg.diagnose(exp, jobs=1), dg.diagnose(exp, jobs=2)
+    assert serial["effect"] == side["effect"] == "interleaf_friction"
+    for a, b in zip(serial["steps"], side["steps"], strict=True):
+        for ca, cb in zip(a["candidates"], b["candidates"], strict=True):
+            assert ca["effect"] == cb["effect"]
+            assert cb["gap_after"] == pytest.approx(ca["gap_after"], rel=1e-9)
+            assert cb["parameters"] == pytest.approx(ca["parameters"], rel=1e-9)
+    assert side["forward_runs"]["stand_runs"] >= serial["forward_runs"]["stand_runs"] > 0
+    with pytest.raises(ValueError, match="jobs = 0"):
+        dg.diagnose(exp, jobs=0)
