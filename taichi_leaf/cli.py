@@ -714,7 +714,7 @@ def build_parser():
     p.add_argument("measured", help="folder with experiment.toml and data.csv")
     p.add_argument("--out", required=True, help="folder for report.json, report.md, figures")
     p.add_argument("--jobs", type=_number(int), default=1,
-                   help="processes calibrating a step's candidates side by side (default 1; e.g. the cores)")
+                   help="processes calibrating a step's candidates side by side (e.g. the cores)")
     overwrite(p)
     p.set_defaults(func=cmd_diagnose)
 
