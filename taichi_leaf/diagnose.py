@@ -1520,7 +1520,8 @@ def _synth_record(rec, out, variant, effects, noise, fs, seed, models, keep_diag
     meas = {"data": "data.csv", "sample_rate": fs, "noise": float(noise), "seed": int(seed)}
     if rec.lowpass is not None:
         meas["lowpass"] = float(rec.lowpass)
-    tables = {"run": run, "stand": {**rec.excitation(), "t_ramp": rec.t_ramp}, "measurement": meas}
+    tables = {"run": run, "stand": {**rec.excitation(), "t_ramp": rec.t_ramp}, "measurement": meas,
+              **({"mesh": tab["mesh"]} if "mesh" in tab else {})}    # (the discretisation the data came from)
     if keep_diagnose and "diagnose" in tab:
         tables["diagnose"] = tab["diagnose"]
     (out / "experiment.toml").write_text(f"# synthetic measurement from {rec.path}\n" + _toml(tables))

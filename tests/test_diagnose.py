@@ -187,3 +187,14 @@ def test_missing_or_malformed_experiment_and_road_kind(tmp_path):
     assert main(["diagnose", str(d), "--out", str(tmp_path / "o")]) == 2
     with pytest.raises(ValueError, match="unknown effect 'dry_friction'"):
         dg.synthesize(RUN, tmp_path / "s", {"dry_friction": {}})
+
+
+def test_synthetic_stand_record_keeps_the_run_files_mesh_table(tmp_path):
+    """synth of a stand run file with [mesh]: the record says which discretisation its data came from, so the
+    diagnosis models it on the same mesh (without, it would run the spring file's)."""
+    run = tmp_path / "run.toml"
+    run.write_text((MESHES / "diagnose_small_run.toml").read_text().replace(
+        '"diagnose_small.toml"', f'"{(MESHES / "diagnose_small.toml").as_posix()}"') + "\n[mesh]\nthrough_thickness = 2\n")
+    out, _ = dg.synthesize(run, tmp_path / "m")
+    made = dg.load_experiment(out).records[0].cfg["spring"]
+    assert made == dg.load_record(run, read_data=False).cfg["spring"] and made.n_thickness == 2
