@@ -510,7 +510,7 @@ class StandModel:
     def preloaded(self, clearance):
         from .stages import preload, quasi_static_solver
         c = round(float(clearance), 12)
-        scaling = self.cfg.get("scaling", "auto")       # the record's [run] scaling, as `taichi-leaf run` takes it
+        scaling = self.cfg["scaling"]       # the record's [run] scaling, as `taichi-leaf run` takes it
         key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(scaling), c)
         if key not in self.pool.preloads:
             t0 = time.perf_counter()
@@ -746,7 +746,7 @@ def model_key(rec, times, road=None):
         profile = repr(road) if road is not None else hashlib.sha256(np.asarray(rec.data["road_m"]).tobytes()).hexdigest()
         return (repr(c["spring"]), repr(c["friction"]), repr(c["vehicle"]), repr(c["solver"]), c["fade"], profile,
                 *grid)
-    return (repr(c["spring"]), repr(c["friction"]), repr(c.get("scaling", "auto")), c["amplitude"], c["frequency"],
+    return (repr(c["spring"]), repr(c["friction"]), repr(c["scaling"]), c["amplitude"], c["frequency"],
             c["cycles"], c["offset"], rec.t_ramp, *grid)
 
 
@@ -1058,8 +1058,9 @@ def _calibrate_in_worker(exp, names, start):
 
 def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
-    candidate per worker process of ``pool`` at a time (the forward runs are deterministic serial loops: the
-    same trials either way, bit for bit). Returns the trials in ``remaining``'s order."""
+    candidate per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
+    either way to round-off; a worker's Taichi has one thread, this process's parallel reductions may add in
+    another order). Returns the trials in ``remaining``'s order."""
     stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
     sets = [_with(taken, name) for name in remaining]
     progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets)}"
