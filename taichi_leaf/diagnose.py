@@ -858,23 +858,34 @@ def gap(r):
     return float(np.sqrt(np.mean(r * r)))
 
 
-def calibrate(prob, names, bounds, start=None):
+def calibrate(prob, names, bounds, start=None, also=()):
     """Best parameters of the effects ``names`` (switched on together) within their bounds: a scrambled Sobol
     design over the bounds of the new effect's parameters (``design_points``, seed 0; those of the effects
-    taken before at ``start``, their optimum), the baseline and ``start``, then ``refine`` from the best of
-    them (boxes of 1/8 of the bounds for the new parameters, about the design's spacing, 5 % for the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys, free, lo, hi,
-    k, evaluations)."""
+    taken before at ``start``, their optimum), the baseline and the points that ``start`` and the optima
+    ``also`` give (``effects.start_values``: an effect that holds another, static/kinetic friction, starts at
+    the constant-mu optimum, taken before or of the same step, too: the design cannot find the ridge
+    mu_s = mu_k, and there gamma has no effect, so the design still spans all its parameters), then
+    ``refine`` from the best of them (boxes of 1/8 of the bounds for the new parameters, about the design's
+    spacing, 5 % for the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys,
+    free, lo, hi, k, evaluations)."""
     base = prob.exp.base
     keys = [(n, p) for n in names for p in fx.effect(n).params]
     lo = np.array([bounds[n][p.name][0] for n, p in keys])
     hi = np.array([bounds[n][p.name][1] for n, p in keys])
     free = lo < hi
     b0 = np.clip([fx.baseline_values(n, base)[p.name] for n, p in keys], lo, hi)
-    x_start, known = b0.copy(), np.zeros(len(keys), bool)
-    for i, (n, p) in enumerate(keys):
-        given = fx.start_values(n, start or {})
-        if p.name in given:
-            x_start[i], known[i] = np.clip(given[p.name], lo[i], hi[i]), True
+
+    def point(optimum, x):
+        """x with the parameters that ``optimum`` gives (start_values), and which those were."""
+        x, given = x.copy(), np.zeros(len(keys), bool)
+        for i, (n, p) in enumerate(keys):
+            v = fx.start_values(n, optimum)
+            if p.name in v:
+                x[i], given[i] = np.clip(v[p.name], lo[i], hi[i]), True
+        return x, given
+
+    start = start or {}
+    x_start, known = point({n: start[n] for n in names if n in start}, b0)     # the effects' own optima
     cache = {}
 
     def values(xf):
@@ -897,7 +908,7 @@ def calibrate(prob, names, bounds, start=None):
         r = res(np.empty(0))
         return dict(fit, values=values(np.empty(0)), residual=r, jac=np.empty((len(r), 0)), evaluations=1)
     lo_f, hi_f, new = lo[free], hi[free], ~known[free]
-    starts = [b0[free], x_start[free]]
+    starts = [b0[free]] + [point(o, x_start)[0][free] for o in (start, *also)]
     if new.any():                  # the design spans the new parameters, those taken before at their optimum
         sobol = qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum())))
         for u in sobol:
@@ -1042,7 +1053,7 @@ def _worker_init(arch):
     taichi_leaf.init(arch=arch, threads=1)
 
 
-def _calibrate_in_worker(exp, names, start):
+def _calibrate_in_worker(exp, names, start, also):
     """``calibrate`` in a worker process, on its own Models pool (kept for the process's later candidates);
     returns (trial, the forward runs it cost)."""
     key = repr(exp.path)
@@ -1052,7 +1063,7 @@ def _calibrate_in_worker(exp, names, start):
     prob = _WORKER[key]
     stats = prob.parts[0][1].stats
     before = dict(stats)
-    trial = calibrate(prob, names, exp.bounds, start=start)
+    trial = calibrate(prob, names, exp.bounds, start=start, also=also)
     return trial, {k: stats[k] - before[k] for k in stats}
 
 
@@ -1060,23 +1071,41 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
     candidate per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
     either way to round-off; a worker's Taichi has one thread, this process's parallel reductions may add in
-    another order). Returns the trials in ``remaining``'s order."""
+    another order). A candidate that holds another one (``effects.contains``) is calibrated after it, with its
+    optimum as one more start, so that it never fits worse. Returns the trials in ``remaining``'s order."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
     stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
-    sets = [_with(taken, name) for name in remaining]
-    progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets)}"
+    sets = {name: _with(taken, name) for name in remaining}
+    after = {n: fx.contains(n) for n in remaining if fx.contains(n) in remaining}   # candidate -> the one it holds
+    progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets.values())}"
              + (f" on {jobs} processes" if jobs > 1 else "") + f" ... ({stats['stand_runs'] + stats['road_runs']} "
              f"forward runs, {stats['wall_s']:.0f} s so far)")
+    trials = {}
+
+    def also(name):
+        return [trials[after[name]]["values"]] if name in after else []
+
+    # the held ones first; a holder as soon as its own is done (it has the most parameters: the longest)
+    ready = sorted((n for n in remaining if n not in after), key=lambda n: n not in after.values())
     if jobs == 1:
-        trials = [calibrate(prob, names, exp.bounds, start=start) for names in sets]
+        for name in ready + [n for n in remaining if n in after]:
+            trials[name] = calibrate(prob, sets[name], exp.bounds, start=start, also=also(name))
     else:
-        trials = []
-        for trial, cost in pool.map(_calibrate_in_worker, [exp] * len(sets), sets, [start] * len(sets)):
-            trials.append(trial)
-            for k, v in cost.items():
-                stats[k] += v
-    for name, trial in zip(remaining, trials):
+        running = {}
+        while ready or running:
+            while ready and len(running) < jobs:
+                name = ready.pop(0)
+                running[pool.submit(_calibrate_in_worker, exp, sets[name], start, also(name))] = name
+            for fut in wait(running, return_when=FIRST_COMPLETED)[0]:
+                name = running.pop(fut)
+                trials[name], cost = fut.result()
+                for k, v in cost.items():
+                    stats[k] += v
+                ready[:0] = [n for n, held in after.items() if held == name]
+    for name, trial in trials.items():
         trial["added"] = name
-    return trials
+    return [trials[n] for n in remaining]
 
 
 def forward_selection(prob, exp, floor, progress, jobs=1):

@@ -134,12 +134,19 @@ def apply(name, values, base):
     return replace(base, dashpot=v["c"])
 
 
+def contains(name):
+    """The effect that effect ``name`` holds as a special case, or None: static/kinetic friction with mu_s = mu_k
+    is constant friction (eq. (2) with mu_s = mu_k)."""
+    return "interleaf_friction" if name == "static_kinetic_friction" else None
+
+
 def start_values(name, optimum):
     """Where a calibration of effect ``name`` starts from a previous optimum {effect: {param: value}}: its own
-    values, or for static/kinetic friction the constant-mu optimum (mu_s = mu_k = mu; gamma from the design)."""
+    values, or those of the effect it contains (``contains``: for static/kinetic friction the constant-mu
+    optimum, mu_s = mu_k = mu; gamma from elsewhere)."""
     if name in optimum:
         return optimum[name]
-    if name == "static_kinetic_friction" and "interleaf_friction" in optimum:
+    if contains(name) in optimum:
         mu = optimum["interleaf_friction"]["mu"]
         return {"mu_s": mu, "mu_k": mu}
     return {}

@@ -479,6 +479,10 @@ class StandRecord:
                                 e["friction_J"], e["damping_J"], e["internal_J"] + e["hourglass_J"] + e["contact_J"],
                                 e["kinetic_J"], e["external_work_J"], f["momentum"][:, 2]])
 
+    def start(self, st):
+        """Take the first row: the state now (``State.trace_now``; no window yet)."""
+        self(st, rows=st.trace_now()[None])
+
     def __call__(self, st, e=None, rows=None):
         for row in map(tuple, self.rows(st, st.trace_rows() if rows is None else rows)):
             if self.csv:
@@ -528,7 +532,7 @@ def stand_state(pre, amplitude, frequency, cycles=2, offset=0.0, friction=None, 
     record = StandRecord(st, every, every * STAND_CHUNK, duration - 1.0 / frequency - (every + 0.5) * dt, csv,
                          keep_history)
     if resume is None:
-        record(st, rows=st.trace_now()[None])
+        record.start(st)
     else:
         record.restore(*resume.part("stand"))
     return st, duration, t_ramp, every, record.history, record
@@ -665,7 +669,7 @@ def stand_random(pre, time_s, deflection_m, offset=0.0, friction=None, t_ramp=0.
     every = max(1, int(round(1.0 / (sample_hz * dt))))
     st = _continue(pre, motion, friction, replace(pre.solver, damping_alpha=0.0, energy_every=every * STAND_CHUNK))
     record = StandRecord(st, every, every * STAND_CHUNK, t_ramp + fade_s)
-    record(st, rows=st.trace_now()[None])
+    record.start(st)
     t0 = time.perf_counter()
     run(st, t_ramp + t[-1], progress=progress, on_sample=record, label="stand random")
     rows = np.array(record.last)

@@ -101,7 +101,6 @@ class Recorder:
                            static_von_mises_Pa=float(self.static[e])) for e, why in picks]
         self.elements = np.array([e for e, _ in picks], np.int32)
         st.set_stress_peak(self.static)
-        self.first = 3 + 2 * st.rb.shape[0]      # the hot-spot columns of a trace row (State.set_trace)
         self.hist, self.times = [], []
         self.mesh, self.displacement, self.pressure = st.mesh, st.displacements(), st.contact_pressure()
         self.state = st
@@ -109,9 +108,9 @@ class Recorder:
     def sample(self, rows):
         """Keep the hot-spot values (Pa) of trace rows (``State.trace_rows`` of a State traced with
         ``elements=self.elements``)."""
-        rows = np.atleast_2d(rows)
-        self.times.extend(rows[:, 1].tolist())
-        self.hist.extend(rows[:, self.first:self.first + 4 * len(self.spots)].reshape(len(rows), len(self.spots), 4))
+        f = self.state.trace_fields(rows)
+        self.times.extend(f["time_s"].tolist())
+        self.hist.extend(f["hot"])
 
     def report(self, out_dir=None):
         """Hot spots with their extremes, the peak of the whole run; with ``out_dir`` also stress.csv (time_s,

@@ -304,7 +304,6 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
     st.continue_from(loaded.state)
     recorder = Recorder(st, hot_spots)
     st.set_trace(every, every * dec * ENERGY_SAMPLES, elements=recorder.elements)
-    body = {name: 3 + 2 * j for j, name in enumerate(st.body_names)}    # u column of each body in a trace row
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -319,10 +318,11 @@ def road_run(loaded, road, friction=None, out_dir=None, fs=1000.0, oversample=4,
 
     def sample(st, e, rows=None):
         rows = st.trace_rows() if rows is None else rows
-        for r in rows:
-            signals.append((r[1], *(r[body[n]] for n in ("axle", "body", "seat")),
-                            *(r[body[n] + 1] for n in ("axle", "body", "seat")), r[2]))
-        recorder.sample(rows[np.round(rows[:, 0]).astype(np.int64) % (every * dec) == 0])   # stresses at fs
+        f = st.trace_fields(rows)
+        b = [f["bodies"][n] for n in ("axle", "body", "seat")]
+        for r in zip(f["time_s"], *(u for u, v in b), *(v for u, v in b), f["friction_J"]):
+            signals.append(r)
+        recorder.sample(rows[f["step"] % (every * dec) == 0])   # stresses at fs
         if on_sample:
             on_sample(st, e)
 

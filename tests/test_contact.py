@@ -318,3 +318,33 @@ def test_grid_search_finds_the_nearest_segment_like_brute_force():
         if len(none):
             far = _closest_on_quads(pts, cd["seg_nodes"][own], pts[cd["sl_node"][none]])
             assert far.min() >= cd["grid_cell"] * (1 - 1e-12)   # the search radius is one grid cell
+
+
+def test_warm_started_projection_follows_the_closest_point_while_sliding():
+    """Between searches every step projects a slave on its segment by ONE Gauss-Newton iteration from the
+    last step's point (contact_frame): a node moves ~1e-4 of a segment per step, where the iteration
+    converges quadratically. The upper wavy surface slides rigidly at 5 m/s (3.6e-4 of a 10 mm segment per
+    step) over the fixed lower one for 1,500 steps with a search every 50: the gaps then equal the converged
+    closest-point distances (numpy, 8 iterations from the centre) to round-off (1e-12 m against gaps of
+    1e-4 m: the in-plane error of the point, ~1e-7 of a segment, enters the distance only squared)."""
+    lower = meshmod.box_mesh(0.08, 0.06, 0.004, 8, 6, 1, origin=(0, 0, -0.004))
+    upper = meshmod.box_mesh(0.05, 0.04, 0.004, 7, 5, 1, origin=(0.013, 0.011, 0.0))
+    for part in (lower, upper):
+        part.points[:, 2] += 0.002 * np.sin(part.points[:, 0] * 60) * np.cos(part.points[:, 1] * 40)
+    m = meshmod.merge(lower=lower, upper=upper)
+    slide = loads.Curve((0.0, 1.0), (1.0, 1.0))
+    st = State(m, MAT, [loads.Fixed("lower"), loads.Velocity("upper", "x", slide, scale=5.0),
+                        loads.Fixed("upper", "yz")], Solver(contact_search_every=50),
+               contact=[ContactPair("upper.z0", "lower.z1")])
+    st.advance(1500)
+    st.energies()                        # evaluates the contacts at this state from the stored points
+    cd, seg, gap = st.contact_data, st.sl_seg.to_numpy(), st.sl_gap.to_numpy()
+    # projected this step and inside its segment (beyond a rim the gap is the normal part of the distance
+    # only, and the rim fade w = (1 - (o / delta)^2)^2 falls by ~1e-2 there; inside, the point's in-plane
+    # error o keeps 1 - w near 1e-12)
+    k = np.where((seg >= 0) & (st.sl_state.to_numpy() != 3) & (st.sl_w.to_numpy() > 1.0 - 1e-6))[0]
+    assert len(k) > 0.3 * len(seg)
+    pts = st.positions()
+    exact = _closest_on_quads(pts, cd["seg_nodes"][seg[k]], pts[cd["sl_node"][k]])[np.arange(len(k)), np.arange(len(k))]
+    assert np.abs(gap[k]).max() > 1e-5                                      # the surfaces part and press
+    assert np.allclose(np.abs(gap[k]), exact, rtol=1e-9, atol=1e-12)

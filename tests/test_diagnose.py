@@ -63,6 +63,10 @@ def test_hidden_interleaf_friction_is_named_recovered_and_closes_the_gap(twins):
     _check_found(report, "interleaf_friction", HIDDEN["interleaf_friction"])
     ranks = [c["effect"] for c in report["candidates"]]
     assert ranks.index("interleaf_friction") < ranks.index("static_kinetic_friction")   # simpler wins
+    # static/kinetic friction holds constant friction (mu_s = mu_k): its calibration starts there too, so it
+    # fits at least as well (the same forward model there; round-off margin)
+    gaps = {c["effect"]: c["gap_after"] for c in report["candidates"]}
+    assert gaps["static_kinetic_friction"] <= gaps["interleaf_friction"] * (1 + 1e-9)
     f = report["features"]
     assert f["measured"]["loop_area_J"] > 5 * abs(f["baseline"]["loop_area_J"])
     assert f["corrected"]["loop_area_J"] == pytest.approx(f["measured"]["loop_area_J"], rel=0.2)

@@ -260,8 +260,9 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
     preload, one Taichi thread) give the trials of the serial diagnosis: the forward runs are serial loops, so
     the numbers agree to round-off (1e-9: the preload's energy sums, parallel reductions in this process,
     differ in their last bits, and only decide when its relaxation stops checking); the report counts the
-    workers' forward runs too."""
-    run = _run_file(tmp_path, ["interleaf_friction", "viscous_damping"])
+    workers' forward runs too. Static/kinetic friction, which holds constant friction, is calibrated after it,
+    from its optimum too, in both: it fits at least as well."""
+    run = _run_file(tmp_path, ["interleaf_friction", "static_kinetic_friction"])
     data = tmp_path / "m"
     assert main(["synth", str(run), "--effect", "interleaf_friction", "--param", "mu=0.25", "--noise", "0.002",
                  "--out", str(data)]) == 0
@@ -274,5 +275,8 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
             assert cb["gap_after"] == pytest.approx(ca["gap_after"], rel=1e-9)
             assert cb["parameters"] == pytest.approx(ca["parameters"], rel=1e-9)
     assert side["forward_runs"]["stand_runs"] >= serial["forward_runs"]["stand_runs"] > 0
+    for report in (serial, side):
+        gaps = {c["effect"]: c["gap_after"] for c in report["steps"][0]["candidates"]}
+        assert gaps["static_kinetic_friction"] <= gaps["interleaf_friction"] * (1 + 1e-9)
     with pytest.raises(ValueError, match="jobs = 0"):
         dg.diagnose(exp, jobs=0)

@@ -273,12 +273,17 @@ def line_of(text, needle, occurrence=1):
 def test_toml_errors_name_file_line_leaf_and_parameter(tmp_path, old, new, occurrence, expect):
     parts = GOOD.split(old)
     text = old.join(parts[:occurrence]) + new + old.join(parts[occurrence:])
+    _check_error(tmp_path, text, expect, line_of(text, new.splitlines()[-1]))
+
+
+def _check_error(tmp_path, text, expect, line):
+    """load_spring of ``text`` fails naming the file, line ``line`` and every string of ``expect``."""
     path = write(tmp_path, text)
     with pytest.raises(ValueError) as err:
         sp.load_spring(path)
     msg = str(err.value)
     assert str(path) in msg and all(e in msg for e in expect), msg
-    assert f"line {line_of(text, new.splitlines()[-1])}:" in msg, msg
+    assert f"line {line}:" in msg, msg
 
 
 @pytest.mark.parametrize("table, expect", [
@@ -292,12 +297,7 @@ def test_toml_errors_name_file_line_leaf_and_parameter(tmp_path, old, new, occur
 ])
 def test_toml_errors_in_optional_tables_name_file_line_and_key(tmp_path, table, expect):
     text = GOOD + "\n" + table + "\n"
-    path = write(tmp_path, text)
-    with pytest.raises(ValueError) as err:
-        sp.load_spring(path)
-    msg = str(err.value)
-    assert str(path) in msg and all(e in msg for e in expect), msg
-    assert f"line {len(text.splitlines())}:" in msg, msg
+    _check_error(tmp_path, text, expect, len(text.splitlines()))
 
 
 def test_a_lower_leaf_of_another_width_is_warned_about(tmp_path):
