@@ -260,9 +260,8 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
     preload, one Taichi thread) give the trials of the serial diagnosis: the forward runs are serial loops, so
     the numbers agree to round-off (1e-9: the preload's energy sums, parallel reductions in this process,
     differ in their last bits, and only decide when its relaxation stops checking); the report counts the
-    workers' forward runs too. Static/kinetic friction, which holds constant friction, is calibrated after it,
-    from its optimum too, in both: it fits at least as well."""
-    run = _run_file(tmp_path, ["interleaf_friction", "static_kinetic_friction"])
+    workers' forward runs too."""
+    run = _run_file(tmp_path, ["interleaf_friction", "viscous_damping"])
     data = tmp_path / "m"
     assert main(["synth", str(run), "--effect", "interleaf_friction", "--param", "mu=0.25", "--noise", "0.002",
                  "--out", str(data)]) == 0
@@ -275,8 +274,43 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
             assert cb["gap_after"] == pytest.approx(ca["gap_after"], rel=1e-9)
             assert cb["parameters"] == pytest.approx(ca["parameters"], rel=1e-9)
     assert side["forward_runs"]["stand_runs"] >= serial["forward_runs"]["stand_runs"] > 0
-    for report in (serial, side):
-        gaps = {c["effect"]: c["gap_after"] for c in report["steps"][0]["candidates"]}
-        assert gaps["static_kinetic_friction"] <= gaps["interleaf_friction"] * (1 + 1e-9)
     with pytest.raises(ValueError, match="jobs = 0"):
         dg.diagnose(exp, jobs=0)
+
+
+def test_a_candidate_that_holds_another_is_submitted_after_it_with_its_optimum(monkeypatch):
+    """_calibrations with jobs = 2: static/kinetic friction (which holds constant friction) waits for the
+    interleaf_friction trial and gets its optimum as a start (``also``); the others start at once, at most
+    two at a time; the trials come back in the candidates' order. (Stub calibrations on threads: the
+    order of events, not the physics, which the test above and tests/test_diagnose.py check.)"""
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    log, lock, running = [], threading.Lock(), [0, 0]
+
+    def fake(exp, names, start, also):
+        with lock:
+            running[0] += 1
+            running[1] = max(running[1], running[0])
+            log.append(("start", names[-1], also))
+        time.sleep(0.05 if names[-1] == "interleaf_friction" else 0.01)
+        with lock:
+            running[0] -= 1
+            log.append(("done", names[-1], None))
+        return dict(values={names[-1]: {"x": len(log)}}), dict(stand_runs=1, road_runs=0, wall_s=0.0)
+
+    monkeypatch.setattr(dg, "_calibrate_in_worker", fake)
+    stats = dict(stand_runs=0, road_runs=0, wall_s=0.0)
+    prob = type("P", (), {"parts": [(None, type("M", (), {"stats": stats})())]})()
+    remaining = ["static_kinetic_friction", "viscous_damping", "interleaf_friction", "leaf_clearance"]
+    with ThreadPoolExecutor(2) as pool:
+        trials = dg._calibrations(prob, None, [], remaining, None, 2, lambda s: None, pool)
+    assert [t["added"] for t in trials] == remaining
+    starts = [(name, also) for what, name, also in log if what == "start"]
+    assert starts[0][0] == "interleaf_friction" and running[1] == 2
+    held = [i for i, e in enumerate(log) if e[:2] == ("done", "interleaf_friction")][0]
+    sk = [i for i, e in enumerate(log) if e[:2] == ("start", "static_kinetic_friction")][0]
+    assert sk > held and log[sk][2] == [trials[2]["values"]]
+    assert all(also == [] for name, also in starts if name != "static_kinetic_friction")
+    assert stats["stand_runs"] == 4

@@ -1,0 +1,65 @@
+"""Per-step profile of the default spring's road State: what one time step of the fused CPU loop spends on
+elements, contact forces, contact search, rigid bodies and nodes (``taichi_leaf.profile.step_profile``), and
+the whole step with the road run's trace rows and without them (rows every 1e8 steps).
+
+    PYTHONPATH=. python benchmarks/road_step_profile.py [--friction dry_clean] [--repeats 7]
+
+The State is the fibre-scaled road run of the study (study mesh, Table 3 vehicle, class-B road) after 0.05 s
+of road; the preload and static load are not timed. Prints JSON: parts and step in us (medians of the
+repeats, 2000 steps each).
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import taichi_leaf
+
+MESHES = Path(__file__).resolve().parents[1] / "meshes"
+
+
+class _Done(Exception):
+    pass
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--friction", default="dry_clean")
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    taichi_leaf.init(arch="cpu")
+    from taichi_leaf.contact import friction_preset
+    from taichi_leaf.linear_model import Vehicle
+    from taichi_leaf.profile import step_profile
+    from taichi_leaf.road import Road
+    from taichi_leaf.spring import load_spring
+    from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from taichi_leaf.vehicle import road_run
+
+    spring = remesh(load_spring(MESHES / "default_7leaf.toml"), ROAD_MESH)
+    loaded = static_vehicle(spring, friction_preset(args.friction), Vehicle(), road_solver(fibre_scaling_dt="auto"))
+    out = {}
+
+    def us(x):
+        return round(x * 1e6, 2)
+
+    def grab(st, e):
+        if st.time < 0.05:
+            return
+        p = step_profile(st, steps=2000, repeats=args.repeats)
+        out.update(parts_us={k: us(v) for k, v in p["parts"].items()}, step_us=us(p["step_s"]),
+                   other_us=us(p["other_s"]), elements=p["elements"], slave_nodes=p["slave_nodes"],
+                   fibres=p["fibres"], dt_s=st.dt, trace_every=st.trace_every)
+        st.set_trace(10 ** 8, st.trace_max)           # no rows: what the sampling costs a step
+        out["step_without_trace_rows_us"] = us(step_profile(st, steps=2000, repeats=args.repeats)["step_s"])
+        raise _Done
+
+    try:
+        road_run(loaded, Road("B", SPEED, 2.0, 1), fade=0.5, t_skip=1.0, progress=False, on_sample=grab)
+    except _Done:
+        pass
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
