@@ -48,11 +48,7 @@ def init(arch="cpu", threads=None, debug=False):
             raise ValueError(f"--arch {arch}: this machine has no {' or '.join(a.upper() for a in wanted)} device "
                              f"(GPU or driver missing); run with --arch cpu")
         backend = found[0]
-    # Taichi's kernel cache keeps 100 MB by default; the package's kernels (one set per fibre width and loop
-    # structure, 2-5 MB each) outgrow it, and its cleaning then makes later processes (a sweep's workers, the
-    # next test file) compile again, minutes each on 2 busy cores: keep up to 1 GB
-    kwargs = dict(default_fp=ti.f64, default_ip=ti.i32, offline_cache=True, offline_cache_max_size_of_files=1 << 30,
-                  debug=debug)
+    kwargs = dict(default_fp=ti.f64, default_ip=ti.i32, offline_cache=True, debug=debug)
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout

@@ -297,9 +297,7 @@ def contact_frame(st: ti.template(), k, commit):
     s = st.sl_seg[k]
     xs = st.x[st.sl_node[k]]
     # warm start from the last step's point on the same segment: nodes move ~1e-4 of a segment per step,
-    # where Gauss-Newton converges quadratically (the search does 4 iterations from the centre). One
-    # iteration would cut the contact force's cost by 27 %, but the preload of stand_small then did not
-    # finish within 400 s (26 s with two; not traced): two
+    # where Gauss-Newton converges quadratically (the search does 4 iterations from the centre)
     xi0 = st.sl_xi[k]
     xi, eta, p, t1, t2, N = project(st, s, xs, xi0[0], xi0[1], 2)
     if commit:      # an evaluation at the current state leaves the warm start of the next step alone

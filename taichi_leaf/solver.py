@@ -26,23 +26,8 @@ from .mass_scaling import FMAX
 from .mesh import check_mesh
 
 N_SUMS = 17                  # energy and residual reductions, see _sample
-FUSED_MAX_ELEMENTS = 20000   # above this a step outweighs two parallel launches on the CPU
-DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)
-# Trace rows (State.set_trace): step, time, friction work, u and v of every rigid body, 4 surface stresses per
-# hot-spot element (up to trace_energy_column); with node groups then the energy block: the N_SUMS + 3 sums
-# (energy_terms), the momentum (3), the window's step count (1), and per group TRACE_GROUP columns: reaction,
-# position sum, their window means (3 each). The trace's last row accumulates the open window: column 0 the
-# step it opened at, then per group WINDOW_GROUP columns: the sums of the reaction and of the positions.
-TRACE_MOMENTUM, TRACE_WINDOW, TRACE_GROUPS = N_SUMS + 3, N_SUMS + 6, N_SUMS + 7   # offsets in the energy block
-TRACE_GROUP, WINDOW_GROUP = 12, 6
-
-
-def trace_energy_column(n_bodies, n_hot):
-    """First column of a trace row's energy block; with n_hot = h, of hot-spot element h's columns."""
-    return 3 + 2 * n_bodies + 4 * n_hot
-
-
-_trace_energy_column = ti.func(trace_energy_column)     # the same, inside kernels
+FUSED_MAX_ELEMENTS = 20000
+DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
 
 
 class InstabilityError(RuntimeError):
@@ -229,7 +214,7 @@ class State:
         # body); sd = (end a, end b, k, c, preload)
         data.update(rb_par=np.column_stack([spec["rb_par"], spec["rb_curve"], np.where(m_tot > 0, m_tot, 1.0)]),
                     rb=np.zeros((nb, 3)), link=np.column_stack([spec["link_node"], spec["link_body"]]),
-                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]), trace=np.zeros((1, trace_energy_column(nb, 0))), trace_el=np.zeros(1), trace_grp=np.full(nn, -1))
+                    sd=np.column_stack([spec["sd_ends"], spec["sd_par"]]), trace=np.zeros((1, 3 + 2 * nb)), trace_el=np.zeros(1), trace_grp=np.full(nn, -1))
         self.contact = list(contact)
         cdata = contact_mod.compile_contact(mesh, self.contact, material, geo["vol"]) or contact_mod.empty_contact()
         self.contact_data = cdata
@@ -469,8 +454,7 @@ class State:
         groups = -1 if nodes is None else len(nodes)
         rows = int(max_steps) // int(every) + 3        # + the row of trace_now and the groups' window sums
         # (a State without rigid bodies has one idle row in its body array: its columns are traced too)
-        width = (trace_energy_column(self.rb.shape[0], len(elements))
-                 + (0 if groups < 0 else TRACE_GROUPS + TRACE_GROUP * groups))
+        width = 3 + 2 * self.rb.shape[0] + 4 * len(elements) + (0 if groups < 0 else N_SUMS + 7 + 12 * groups)
         self.arrays["trace"] = self.trace = ti.ndarray(ti.f64, (rows, width))
         init = np.zeros((rows, width))
         init[-1, 0] = self.step     # the last row sums the groups over the window of steps that starts now
@@ -492,14 +476,14 @@ class State:
         rows = np.atleast_2d(rows)
         n_hot, groups = self.trace_layout
         nb = self.rb.shape[0]
-        c = trace_energy_column(nb, n_hot)
+        c = 3 + 2 * nb + 4 * n_hot
         out = dict(step=np.round(rows[:, 0]).astype(np.int64), time_s=rows[:, 1], friction_J=rows[:, 2],
                    bodies={n: (rows[:, 3 + 2 * j], rows[:, 4 + 2 * j]) for j, n in enumerate(self.body_names)},
-                   hot=rows[:, trace_energy_column(nb, 0):c].reshape(len(rows), n_hot, 4))
+                   hot=rows[:, 3 + 2 * nb:c].reshape(len(rows), n_hot, 4))
         if groups >= 0:
-            g = rows[:, c + TRACE_GROUPS:].reshape(len(rows), groups, TRACE_GROUP)
-            steps = rows[:, c + TRACE_WINDOW]
-            out.update(energies=energy_terms(rows[:, c:c + TRACE_MOMENTUM]), momentum=rows[:, c + TRACE_MOMENTUM:c + TRACE_WINDOW],
+            g = rows[:, c + N_SUMS + 7:].reshape(len(rows), groups, 12)
+            steps = rows[:, c + N_SUMS + 6]
+            out.update(energies=energy_terms(rows[:, c:c + N_SUMS + 3]), momentum=rows[:, c + N_SUMS + 3:c + N_SUMS + 6],
                        reaction=g[:, :, :3], position_sum=g[:, :, 3:6], window_steps=np.round(steps).astype(np.int64),
                        window_time_s=rows[:, 1] - np.where(steps > 0, 0.5 * (steps + 1), 0.0) * self.dt, reaction_mean=g[:, :, 6:9],
                        position_sum_mean=g[:, :, 9:])
@@ -1006,8 +990,8 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
             if g >= 0:
                 acc = st.trace.shape[0] - 1
                 for c in ti.static(range(3)):
-                    st.trace[acc, 1 + WINDOW_GROUP * g + c] -= r[a, c]
-                    st.trace[acc, 4 + WINDOW_GROUP * g + c] += st.x[i][c]
+                    st.trace[acc, 1 + 6 * g + c] -= r[a, c]
+                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
     W = ti.Matrix.zero(ti.f64, fw, 3)        # per node: external, prescribed-motion and damping work
@@ -1182,27 +1166,26 @@ def trace_row(st: ti.template(), scatter: ti.template(), fw: ti.template(), row,
         for h in range(n_hot):
             s = hex8.surface_stress(st, st.trace_el[h])
             for c in ti.static(range(4)):
-                st.trace[row, _trace_energy_column(nb, h) + c] = s[hex8.SURFACE_HOT[c]]
+                st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
     if groups >= 0:
-        c0 = _trace_energy_column(nb, n_hot)
+        c0 = 3 + 2 * nb + 4 * n_hot
         ti.loop_config(serialize=True)
-        for k in range(TRACE_GROUPS + TRACE_GROUP * groups):
+        for k in range(N_SUMS + 7 + 12 * groups):
             st.trace[row, c0 + k] = 0.0
-        sample_sums(st, scatter, fw, t, dt, alpha, row, c0)
+        sample_sums(st, scatter, fw, t, dt, alpha, row, c0 + N_SUMS + 3)
         ti.loop_config(serialize=True)
-        for k in range(TRACE_MOMENTUM):
+        for k in range(N_SUMS + 3):
             st.trace[row, c0 + k] = st.sums[k]
         acc = st.trace.shape[0] - 1
         n_win = step - ti.cast(st.trace[acc, 0], ti.i32)
-        st.trace[row, c0 + TRACE_WINDOW] = ti.cast(n_win, ti.f64)
+        st.trace[row, c0 + N_SUMS + 6] = ti.cast(n_win, ti.f64)
         ti.loop_config(serialize=True)
-        for k in range(WINDOW_GROUP * groups):
-            g, c = k // WINDOW_GROUP, k % WINDOW_GROUP
-            col = c0 + TRACE_GROUPS + TRACE_GROUP * g + c
-            mean = st.trace[row, col]      # no window: the state's own
+        for k in range(6 * groups):
+            g, c = k // 6, k % 6
+            mean = st.trace[row, c0 + N_SUMS + 7 + 12 * g + c]      # no window: the state's own
             if n_win > 0:
                 mean = st.trace[acc, 1 + k] / n_win
-            st.trace[row, col + WINDOW_GROUP] = mean
+            st.trace[row, c0 + N_SUMS + 13 + 12 * g + c] = mean
             st.trace[acc, 1 + k] = 0.0
         st.trace[acc, 0] = ti.cast(step, ti.f64)
 
@@ -1308,12 +1291,12 @@ def _eval_elements(st: Pack, scatter: ti.template()):
 
 
 @ti.func
-def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t, dt, alpha, row, c0):
+def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t, dt, alpha, row, cm):
     """sums = [KE, W_int, W_hg, W_ext, W_prescribed, W_damp, u.f_int, u.M.u, W_contact (stored),
     W_friction, W_contact_damping, |out-of-balance force|^2 on free components, |f_int|^2, rigid-body
     kinetic energy (own masses), spring-damper stored energy, their dissipation, their input work]; with
-    row >= 0 also into trace row ``row``'s energy block from column c0: the momentum sum m v, and per node
-    group (trace_grp) its reaction f_int - f_ext and the sum of its positions."""
+    row >= 0 also into trace row ``row`` from column cm: the momentum sum m v, then per node group
+    (trace_grp) its reaction f_int - f_ext and the sum of its positions (12 columns a group)."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
     for e in range(st.conn.shape[0]):
@@ -1346,11 +1329,10 @@ def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
         if row >= 0:
             g = st.trace_grp[i]
             for c in ti.static(range(3)):
-                st.trace[row, c0 + TRACE_MOMENTUM + c] += mi * st.v[i][c]
+                st.trace[row, cm + c] += mi * st.v[i][c]
                 if g >= 0:
-                    col = c0 + TRACE_GROUPS + TRACE_GROUP * g + c
-                    st.trace[row, col] += fint[c] - fext[c]
-                    st.trace[row, col + 3] += st.x[i][c]
+                    st.trace[row, cm + 4 + 12 * g + c] += fint[c] - fext[c]
+                    st.trace[row, cm + 7 + 12 * g + c] += st.x[i][c]
     for b in range(st.rb.shape[0]):   # full-step velocity v_n = v_{n-1/2} + dt/2 a_n, as for the nodes
         vb = st.rb[b][1] + 0.5 * dt * (st.rb[b][2] / st.rb_par[b][4] - alpha * st.rb[b][1])
         st.sums[13] += 0.5 * st.rb_par[b][0] * vb ** 2
