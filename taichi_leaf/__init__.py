@@ -19,10 +19,17 @@ _GPU_BACKENDS = ("cuda", "vulkan")
 _initialised = None
 
 
-def init(arch="cpu", threads=None, debug=False):
+def init(arch="cpu", threads=None, debug=False, optimize=None):
     """Initialise Taichi on ``arch`` ('cpu', 'gpu': the first of CUDA and Vulkan the machine has, 'cuda'
     or 'vulkan') in float64 (every array is float64 whatever Taichi's default). Returns the backend's
     name. A GPU arch the machine lacks raises ValueError before Taichi starts: no silent CPU fallback.
+
+    ``optimize``: Taichi's whole-kernel passes (common subexpressions, store-to-load forwarding; its
+    ``opt_level``). Their cost grows much faster than the kernel: on one core the fused step loop of a
+    small model compiles in 5.5 min with them and in 28 s without (the default spring's, wider, took
+    over 30 min on busy cores), for a step 15-25 % faster (README, "Compile time"). None takes the
+    environment's TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a
+    sweep or a diagnosis inherit the choice.
 
     Calling it again with the same settings is a no-op; other settings re-initialise Taichi
     (which drops every field created before).
@@ -30,7 +37,12 @@ def init(arch="cpu", threads=None, debug=False):
     global _initialised
     if arch not in _ARCHES:
         raise ValueError(f"arch={arch!r}: choose one of {', '.join(_ARCHES)}")
-    key = (arch, threads, debug)
+    if optimize is None:
+        flag = os.environ.get("TAICHI_LEAF_OPTIMIZE", "0")
+        if flag not in ("0", "1"):
+            raise ValueError(f"TAICHI_LEAF_OPTIMIZE={flag!r}: use 0 (fast compile) or 1 (Taichi's whole-kernel passes)")
+        optimize = flag == "1"
+    key = (arch, threads, debug, bool(optimize))
     if _initialised and _initialised[0] == key:
         return _initialised[1]
     import contextlib
@@ -48,7 +60,11 @@ def init(arch="cpu", threads=None, debug=False):
             raise ValueError(f"--arch {arch}: this machine has no {' or '.join(a.upper() for a in wanted)} device "
                              f"(GPU or driver missing); run with --arch cpu")
         backend = found[0]
-    kwargs = dict(default_fp=ti.f64, default_ip=ti.i32, offline_cache=True, debug=debug)
+    # (the cache's 100 MB default evicts kernels a spring of several fibre widths needs)
+    kwargs = dict(default_fp=ti.f64, default_ip=ti.i32, offline_cache=True, debug=debug,
+                  offline_cache_max_size_of_files=1 << 30)
+    if not optimize:
+        kwargs["opt_level"] = 0
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
