@@ -297,9 +297,10 @@ def contact_frame(st: ti.template(), k, commit):
     s = st.sl_seg[k]
     xs = st.x[st.sl_node[k]]
     # warm start from the last step's point on the same segment: nodes move ~1e-4 of a segment per step,
-    # where Gauss-Newton converges quadratically (the search does 4 iterations from the centre)
+    # where Gauss-Newton converges quadratically, so one iteration is enough (a second cost 30 % of the
+    # contact force; the search does 4 iterations from the centre)
     xi0 = st.sl_xi[k]
-    xi, eta, p, t1, t2, N = project(st, s, xs, xi0[0], xi0[1], 2)
+    xi, eta, p, t1, t2, N = project(st, s, xs, xi0[0], xi0[1], 1)
     if commit:      # an evaluation at the current state leaves the warm start of the next step alone
         st.sl_xi[k] = ti.Vector([xi, eta])
     n = t1.cross(t2).normalized()

@@ -1149,8 +1149,7 @@ def _forward_selection(prob, exp, floor, progress, jobs, pool):
             step["stop"] = f"no candidate beats the model by {exp.evidence:g} BIC"
             break
         current, r_cur = best, best["residual"]
-        remaining = [n for n in remaining if n != best["added"] and
-                     not (best["added"] == "static_kinetic_friction" and n == "interleaf_friction")]
+        remaining = [n for n in remaining if n not in (best["added"], fx.contains(best["added"]))]
         step["misfit"] = misfit(r_cur, n_eff, floor)
         if step["misfit"]["significant"] is False:
             step["stop"] = "the misfit is within the noise floor"

@@ -321,9 +321,9 @@ def test_grid_search_finds_the_nearest_segment_like_brute_force():
 
 
 def test_warm_started_projection_follows_the_closest_point_while_sliding():
-    """Between searches every step projects a slave on its segment by two Gauss-Newton iterations from the
+    """Between searches every step projects a slave on its segment by one Gauss-Newton iteration from the
     last step's point (contact_frame): a node moves ~1e-4 of a segment per step, where the iteration
-    converges quadratically (one iteration passes this test too; none fails it). The upper wavy surface slides rigidly at 5 m/s (3.6e-4 of a 10 mm segment per
+    converges quadratically (with no iteration this test fails). The upper wavy surface slides rigidly at 5 m/s (3.6e-4 of a 10 mm segment per
     step) over the fixed lower one for 1,500 steps with a search every 50: the gaps then equal the converged
     closest-point distances (numpy, 8 iterations from the centre) to round-off (1e-12 m against gaps of
     1e-4 m: the in-plane error of the point, ~1e-7 of a segment, enters the distance only squared)."""
