@@ -26,10 +26,10 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
 
     ``optimize``: Taichi's whole-kernel passes (common subexpressions, store-to-load forwarding; its
     ``opt_level``). Their cost grows much faster than the kernel: on one core the fused step loop of a
-    small model compiles in 5.5 min with them and in 28 s without (the default spring's, wider, took
-    over 30 min on busy cores), for a step 15-25 % faster (README, "Compile time"). None takes the
-    environment's TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a
-    sweep or a diagnosis inherit the choice.
+    small model compiles in 5.5 min with them and in 28 s without, and the default spring's road step
+    was no faster with them (66.5 against 54.1 us; README, "Compile time"). None takes the environment's
+    TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a sweep or a
+    diagnosis inherit the choice.
 
     Calling it again with the same settings is a no-op; other settings re-initialise Taichi
     (which drops every field created before).

@@ -156,6 +156,15 @@ def test_a_gpu_arch_without_a_gpu_is_an_error_not_a_crash():
         assert "no CUDA or VULKAN device" in r.stdout
 
 
+def test_a_bad_taichi_leaf_optimize_is_named_before_taichi_restarts(monkeypatch):
+    import taichi_leaf
+
+    monkeypatch.setenv("TAICHI_LEAF_OPTIMIZE", "yes")
+    with pytest.raises(ValueError, match=r"TAICHI_LEAF_OPTIMIZE='yes': use 0 \(fast compile\) or 1"):
+        taichi_leaf.init("cpu")
+    assert taichi_leaf.is_initialised()     # the session's Taichi is untouched
+
+
 def test_json_has_no_nan_or_infinity():
     text = dumps_json({"secant_N_m": math.nan, "rows": [1.0, np.float64(np.inf)], "ok": np.float64(2.0)})
     back = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
