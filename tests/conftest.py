@@ -4,10 +4,6 @@ import pytest
 
 import taichi_leaf
 
-# The suite compiles without Taichi's whole-kernel passes (taichi_leaf.init's optimize): the fused step
-# loop of each fibre width then compiles in ~30 s, not 5 min, which is what a cold machine pays; the
-# results are the same to round-off. Worker processes (sweeps, diagnoses) inherit it.
-os.environ.setdefault("TAICHI_LEAF_OPTIMIZE", "0")
 
 @pytest.fixture(scope="session", autouse=True)
 def taichi_backend():
