@@ -465,7 +465,7 @@ def cmd_diagnose(args):
           f"(held out {r['gap_holdout_before']:.4f} -> {r['gap_holdout_after']:.4f}), noise floor {floor}; "
           + (f"{fr['road_runs']} road runs, {fr['static_loads']} static loads" if exp.kind == "road" else
              f"{fr['stand_runs']} stand runs") + f", {fr['preloads']} preloads, {r['wall_s']:.0f} s; report in {args.out}")
-    for line in (r["missing"], r["indistinct"] and "cannot separate " + " and ".join(r["indistinct"]["effects"])):
+    for line in (r["missing"], r["transient"], r["indistinct"] and "cannot separate " + " and ".join(r["indistinct"]["effects"])):
         if line:
             print(line)
     return 0

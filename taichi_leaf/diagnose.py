@@ -858,7 +858,7 @@ def gap(r):
     return float(np.sqrt(np.mean(r * r)))
 
 
-def calibrate(prob, names, bounds, start=None, also=()):
+def calibrate(prob, names, bounds, start=None, also=(), cache=None, design_only=False):
     """Best parameters of the effects ``names`` (switched on together) within their bounds: a scrambled Sobol
     design over the bounds of the new effect's parameters (``design_points``, seed 0; those of the effects
     taken before at ``start``, their optimum), the baseline and the points that ``start`` and the optima
@@ -867,7 +867,8 @@ def calibrate(prob, names, bounds, start=None, also=()):
     mu_s = mu_k, and there gamma has no effect, so the design still spans all its parameters), then
     ``refine`` from the best of them (boxes of 1/8 of the bounds for the new parameters, about the design's
     spacing, 5 % for the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys,
-    free, lo, hi, k, evaluations)."""
+    free, lo, hi, k, evaluations). ``design_only``: only the starts that need no ``also`` evaluated,
+    returned as dict(cache) (residuals by point) for a later call's ``cache``: the same fit as one call."""
     base = prob.exp.base
     keys = [(n, p) for n in names for p in fx.effect(n).params]
     lo = np.array([bounds[n][p.name][0] for n, p in keys])
@@ -886,7 +887,7 @@ def calibrate(prob, names, bounds, start=None, also=()):
 
     start = start or {}
     x_start, known = point({n: start[n] for n in names if n in start}, b0)     # the effects' own optima
-    cache = {}
+    cache = dict(cache or {})
 
     def values(xf):
         x = lo.copy()
@@ -908,7 +909,7 @@ def calibrate(prob, names, bounds, start=None, also=()):
         r = res(np.empty(0))
         return dict(fit, values=values(np.empty(0)), residual=r, jac=np.empty((len(r), 0)), evaluations=1)
     lo_f, hi_f, new = lo[free], hi[free], ~known[free]
-    starts = [b0[free]] + [point(o, x_start)[0][free] for o in (start, *also)]
+    starts = [b0[free]] + [point(o, x_start)[0][free] for o in (start, *(() if design_only else also))]
     if new.any():                  # the design spans the new parameters, those taken before at their optimum
         sobol = qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum())))
         for u in sobol:
@@ -916,6 +917,8 @@ def calibrate(prob, names, bounds, start=None, also=()):
             x[new] = lo_f[new] + u * (hi_f[new] - lo_f[new])
             starts.append(x)
     x0 = min(starts, key=lambda x: _sse(res(x)))
+    if design_only:
+        return dict(cache=cache)
     x, J = refine(res, x0, lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
     return dict(fit, values=values(x), residual=res(x), jac=J, evaluations=len(cache))
 
@@ -1037,6 +1040,28 @@ def misfit(r, n_eff, floor):
     return dict(gap=gap(r), ratio=ratio, significant=bool(ratio > crit), critical_ratio=crit)
 
 
+def start_transient(prob, r, n_eff, left):
+    """Road records: whether the residual ``r`` of a fit falls along the calibration window, as the model's
+    start transient does (the model starts at rest, the record mid-drive): the RMS of its first and last
+    quarters (pooled over channels and records) and an F test of their ratio (each quarter n_eff / 4
+    effective samples, level SIGNIFICANCE). Flagged only where the misfit is significant: a transient below
+    the noise floor does not bias the fit. None for stand records."""
+    if not isinstance(prob, RoadProblem):
+        return None
+    first, last, at = [], [], 0
+    for rec, m, windows, measured, scale in prob.parts:
+        n = len(windows[0])
+        part = r[at: at + n * len(ROAD_CHANNELS)].reshape(len(ROAD_CHANNELS), n)
+        first.append(part[:, : n // 4].ravel())
+        last.append(part[:, n - n // 4:].ravel())
+        at += n * len(ROAD_CHANNELS)
+    a, b = gap(np.concatenate(first)), gap(np.concatenate(last))
+    q = max(n_eff / 4, 1.0)
+    crit = math.sqrt(stats.f.ppf(1 - SIGNIFICANCE, q, q))
+    return dict(first_quarter=a, last_quarter=b, ratio=a / b, critical_ratio=crit,
+                significant=bool(a / b > crit and left["significant"]), skip_s=[rec.skip for rec in prob.exp.records])
+
+
 # --- forward selection -------------------------------------------------------------------------------
 
 def _with(names, name):
@@ -1053,7 +1078,7 @@ def _worker_init(arch):
     taichi_leaf.init(arch=arch, threads=1)
 
 
-def _calibrate_in_worker(exp, names, start, also):
+def _calibrate_in_worker(exp, names, start, also, cache=None, design_only=False):
     """``calibrate`` in a worker process, on its own Models pool (kept for the process's later candidates);
     returns (trial, the forward runs it cost)."""
     key = repr(exp.path)
@@ -1063,16 +1088,18 @@ def _calibrate_in_worker(exp, names, start, also):
     prob = _WORKER[key]
     stats = prob.parts[0][1].stats
     before = dict(stats)
-    trial = calibrate(prob, names, exp.bounds, start=start, also=also)
+    trial = calibrate(prob, names, exp.bounds, start=start, also=also, cache=cache, design_only=design_only)
     return trial, {k: stats[k] - before[k] for k in stats}
 
 
 def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
-    candidate per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
+    task per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
     either way to round-off; a worker's Taichi has one thread, this process's parallel reductions may add in
-    another order). A candidate that holds another one (``effects.contains``) is calibrated after it, with its
-    optimum as one more start, so that it never fits worse. Returns the trials in ``remaining``'s order."""
+    another order). A candidate that holds another one (``effects.contains``) gets the held one's optimum as
+    one more start, so that it never fits worse: serially it is calibrated after it; side by side its start
+    design runs at once (it needs no optimum) and its refinement, with the design's residuals, as soon as
+    both are done. Returns the trials in ``remaining``'s order."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
     stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
@@ -1086,23 +1113,33 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     def also(name):
         return [trials[after[name]]["values"]] if name in after else []
 
-    # the held ones first; a holder as soon as its own is done (it has the most parameters: the longest)
-    ready = sorted((n for n in remaining if n not in after), key=lambda n: n not in after.values())
+    held = [n for n in remaining if n in after.values()]
+    others = [n for n in remaining if n not in after and n not in held]
     if jobs == 1:
-        for name in ready + [n for n in remaining if n in after]:
+        for name in held + others + list(after):
             trials[name] = calibrate(prob, sets[name], exp.bounds, start=start, also=also(name))
     else:
-        running = {}
+        # the held ones first, the holders' designs next (a holder has the most parameters: the longest), then
+        # the others; a holder's refinement goes first as soon as its design and its held one are done
+        ready = [("fit", n) for n in held] + [("design", n) for n in after] + [("fit", n) for n in others]
+        designs, running = {}, {}
         while ready or running:
             while ready and len(running) < jobs:
-                name = ready.pop(0)
-                running[pool.submit(_calibrate_in_worker, exp, sets[name], start, also(name))] = name
+                task, name = ready.pop(0)
+                running[pool.submit(_calibrate_in_worker, exp, sets[name], start, also(name) if task == "fit" else [],
+                                    designs.get(name), task == "design")] = (task, name)
             for fut in wait(running, return_when=FIRST_COMPLETED)[0]:
-                name = running.pop(fut)
-                trials[name], cost = fut.result()
+                task, name = running.pop(fut)
+                result, cost = fut.result()
                 for k, v in cost.items():
                     stats[k] += v
-                ready[:0] = [n for n, held in after.items() if held == name]
+                if task == "design":
+                    designs[name] = result["cache"]
+                else:
+                    trials[name] = result
+                ready[:0] = [("fit", h) for h, h_held in after.items()
+                             if h not in trials and h in designs and h_held in trials
+                             and ("fit", h) not in ready and ("fit", h) not in running.values()]
     for name, trial in trials.items():
         trial["added"] = name
     return [trials[n] for n in remaining]
@@ -1226,6 +1263,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
                                     closed=1 - gap(t["residual"]) / step["gap_before"],
                                     score_gain=step["score_before"] - t["score"]))
     left = misfit(r_fit, n_eff, floor)
+    transient = start_transient(prob, r_fit, n_eff, left)
     # the record cannot separate the best two of the step that took the last effect
     decisive = [s for s in steps if s["taken"]]
     indistinct = None
@@ -1254,7 +1292,12 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         misfit=left,
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
                  f"noise floor (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
-        indistinct=indistinct,
+        indistinct=indistinct, start_transient=transient,
+        transient=(f"the misfit falls along the calibration window (first quarter {transient['first_quarter']:.4f}, last "
+                   f"{transient['last_quarter']:.4f}: {transient['ratio']:.1f} x, significant above "
+                   f"{transient['critical_ratio']:.2f} x): the model's start transient has not died out by [road] skip "
+                   f"= {min(transient['skip_s']):g} s; a longer skip compares the drive, not the model's start "
+                   f"(benchmarks/road_transient.py measures the decay)") if transient and transient["significant"] else None,
         candidates=[_candidate(t) for t in first["trials"]], score_baseline=first["score_before"],
         steps=[dict(gap_before=s["gap_before"], score_before=s["score_before"], n_eff=s["n_eff"], taken=s["taken"],
                     misfit=s.get("misfit"), stop=s.get("stop"), candidates=[_candidate(t) for t in s["trials"]])
@@ -1377,8 +1420,9 @@ def report_markdown(r, figures=()):
     lost = [k for k, v in r["identified"].items() if not v]
     if lost:
         lines += [f"Not identified by this record (interval wider than half the bounds): {', '.join(lost)}.", ""]
-    if r["missing"]:
-        lines += [f"**{r['missing'][0].upper() + r['missing'][1:]}.**", ""]
+    for key in ("missing", "transient"):
+        if r.get(key):
+            lines += [f"**{r[key][0].upper() + r[key][1:]}.**", ""]
     ind = r["indistinct"]
     if ind:
         lines += [f"**This record cannot separate `{ind['effects'][0]}` and `{ind['effects'][1]}`** (BIC "

@@ -249,3 +249,25 @@ def test_road_record_keys_and_vehicle_candidates_on_stand_records(tmp_path):
         dg.load_experiment(stand)
     with pytest.raises(ValueError, match="effect tyre_stiffness: applies to road records"):
         dg.synthesize(MESHES / "diagnose_small_run.toml", tmp_path / "x", {"tyre_stiffness": {"k_t": 1.0}})
+
+
+def test_a_misfit_that_decays_along_the_window_is_named_the_start_transient():
+    """start_transient: a residual whose envelope decays along the calibration window (the model's start
+    transient, exp(-t / 0.4 s) over 1 s) is flagged when the misfit is significant; a stationary one of the
+    same RMS, or a decaying one below the noise floor (misfit not significant), is not. Stub problem: white
+    noise residuals of 3 channels x 500 samples, n_eff = n."""
+    rng = np.random.default_rng(1)
+    n = 500
+    t = np.arange(n) / n
+    rec = type("R", (), {"skip": 1.0})()
+    prob = object.__new__(dg.RoadProblem)
+    prob.exp = type("E", (), {"records": [rec]})()
+    prob.parts = [(rec, None, (np.arange(n), np.arange(0)), None, None)]
+    white = rng.normal(size=(3, n))
+    decaying = (white * np.exp(-t / 0.4)).ravel()
+    flat = white.ravel() * decaying.std() / white.std()
+    significant, within = dict(significant=True), dict(significant=False)
+    tr = dg.start_transient(prob, decaying, 3 * n, significant)
+    assert tr["significant"] and tr["ratio"] > 5 and tr["skip_s"] == [1.0]
+    assert not dg.start_transient(prob, flat, 3 * n, significant)["significant"]
+    assert not dg.start_transient(prob, decaying, 3 * n, within)["significant"]

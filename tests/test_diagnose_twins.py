@@ -278,39 +278,77 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
         dg.diagnose(exp, jobs=0)
 
 
-def test_a_candidate_that_holds_another_is_submitted_after_it_with_its_optimum(monkeypatch):
-    """_calibrations with jobs = 2: static/kinetic friction (which holds constant friction) waits for the
-    interleaf_friction trial and gets its optimum as a start (``also``); the others start at once, at most
-    two at a time; the trials come back in the candidates' order. (Stub calibrations on threads: the
-    order of events, not the physics, which the test above and tests/test_diagnose.py check.)"""
+def test_a_candidate_that_holds_another_starts_its_design_at_once_and_refines_after_it():
+    """_calibrations with jobs = 2: static/kinetic friction (which holds constant friction) runs its start
+    design at once, beside interleaf_friction, and its refinement (with the design's residuals, ``cache``)
+    only after the interleaf_friction trial, with its optimum as a start (``also``); the others start as a
+    worker frees, at most two tasks at a time; the trials come back in the candidates' order. (Stub
+    calibrations on threads: the order of events, not the physics, which the test above and
+    tests/test_diagnose.py check.)"""
     import threading
     import time
     from concurrent.futures import ThreadPoolExecutor
 
     log, lock, running = [], threading.Lock(), [0, 0]
 
-    def fake(exp, names, start, also):
+    def fake(exp, names, start, also, cache=None, design_only=False):
+        task = "design" if design_only else "fit"
         with lock:
             running[0] += 1
             running[1] = max(running[1], running[0])
-            log.append(("start", names[-1], also))
+            log.append(("start", task, names[-1], also, cache))
         time.sleep(0.05 if names[-1] == "interleaf_friction" else 0.01)
         with lock:
             running[0] -= 1
-            log.append(("done", names[-1], None))
+            log.append(("done", task, names[-1], None, None))
+        if design_only:
+            return dict(cache={"design of": names[-1]}), dict(stand_runs=2, road_runs=0, wall_s=0.0)
         return dict(values={names[-1]: {"x": len(log)}}), dict(stand_runs=1, road_runs=0, wall_s=0.0)
 
-    monkeypatch.setattr(dg, "_calibrate_in_worker", fake)
     stats = dict(stand_runs=0, road_runs=0, wall_s=0.0)
     prob = type("P", (), {"parts": [(None, type("M", (), {"stats": stats})())]})()
     remaining = ["static_kinetic_friction", "viscous_damping", "interleaf_friction", "leaf_clearance"]
-    with ThreadPoolExecutor(2) as pool:
+    with pytest.MonkeyPatch.context() as mp, ThreadPoolExecutor(2) as pool:
+        mp.setattr(dg, "_calibrate_in_worker", fake)
         trials = dg._calibrations(prob, None, [], remaining, None, 2, lambda s: None, pool)
     assert [t["added"] for t in trials] == remaining
-    starts = [(name, also) for what, name, also in log if what == "start"]
-    assert starts[0][0] == "interleaf_friction" and running[1] == 2
-    held = [i for i, e in enumerate(log) if e[:2] == ("done", "interleaf_friction")][0]
-    sk = [i for i, e in enumerate(log) if e[:2] == ("start", "static_kinetic_friction")][0]
-    assert sk > held and log[sk][2] == [trials[2]["values"]]
-    assert all(also == [] for name, also in starts if name != "static_kinetic_friction")
-    assert stats["stand_runs"] == 4
+    starts = [e[1:] for e in log if e[0] == "start"]
+    assert [s[:2] for s in starts[:2]] == [("fit", "interleaf_friction"), ("design", "static_kinetic_friction")]
+    assert running[1] == 2
+    held_done = log.index(("done", "fit", "interleaf_friction", None, None))
+    sk = [i for i, e in enumerate(log) if e[:3] == ("start", "fit", "static_kinetic_friction")]
+    assert len(sk) == 1 and sk[0] > held_done
+    assert log[sk[0]][3] == [trials[2]["values"]] and log[sk[0]][4] == {"design of": "static_kinetic_friction"}
+    assert all(s[2] == [] and s[3] is None for s in starts if s[1] != "static_kinetic_friction")
+    assert stats["stand_runs"] == 4 + 2
+
+
+def test_a_design_run_first_then_refined_with_its_residuals_is_the_one_call_fit():
+    """calibrate(design_only=True) then calibrate(cache=...) (what a side-by-side holder does) evaluates each
+    point once and gives the one call's fit exactly (the same points, starts and order): a stub problem whose
+    residual is analytic in (mu_s, mu_k, gamma), no forward runs."""
+    from taichi_leaf import effects as fx
+    from taichi_leaf.contact import Friction
+
+    calls = []
+
+    class Stub:
+        exp = type("E", (), {"base": fx.Variant(Friction(0.2, 0.2, 0.0))})()
+
+        def residual(self, variant):
+            f = variant.friction
+            calls.append((f.mu_s, f.mu_k, f.gamma))
+            return np.array([f.mu_s - 0.35, f.mu_k - 0.25, 1e-3 * (f.gamma - 40.0), f.mu_s * f.mu_k - 0.09])
+
+    bounds = {"static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)}}
+    also = [{"interleaf_friction": {"mu": 0.3}}]
+    names = ["static_kinetic_friction"]
+    whole = dg.calibrate(Stub(), names, bounds, also=also)
+    n_whole, calls[:] = len(calls), []
+    first = dg.calibrate(Stub(), names, bounds, design_only=True)
+    n_design = len(calls)
+    split = dg.calibrate(Stub(), names, bounds, also=also, cache=first["cache"])
+    assert n_design == len(first["cache"]) == 1 + dg.design_points(3)          # baseline + the Sobol design
+    assert len(calls) == n_whole and len(set(calls)) == len(calls)            # no point evaluated twice
+    assert split["values"] == whole["values"] and split["evaluations"] == whole["evaluations"]
+    np.testing.assert_array_equal(split["residual"], whole["residual"])
