@@ -1394,14 +1394,11 @@ def write_report(report, out, comparison):
               "record = index in report.json records; " + ("window = 1 calibration, 2 held out, 0 before [road] "
                                                            "skip" if road else "holdout = 1 on the held-out cycles"))
     figs = []
-    if road:
-        report["figures_skipped"] = "road records: no figures yet (comparison.csv has the channels)"
-    else:
-        try:
-            from .viz.diagnosis import figures
-            figs = figures(out)
-        except ImportError as e:                      # matplotlib is an optional dependency ([viz])
-            report["figures_skipped"] = str(e)
+    try:
+        from .viz.diagnosis import figures
+        figs = figures(out)
+    except ImportError as e:                      # matplotlib is an optional dependency ([viz])
+        report["figures_skipped"] = str(e)
     write_json(out / "report.json", report)
     (out / "report.md").write_text(report_markdown(report, [Path(p).name for p in figs]))
     return out

@@ -150,7 +150,11 @@ def test_road_twin_hidden_friction_named_within_10_percent(twins):
     _, r, _ = twins["friction"]
     _named_within(r, TWINS[0][1])
     assert r["gap_after"] < 0.5 * r["gap_before"]
-    assert (Path(r["experiment"]).parent.parent / "out_friction" / "report.md").is_file()
+    out = Path(r["experiment"]).parent.parent / "out_friction"
+    assert (out / "report.md").is_file() and "figures_skipped" not in r
+    for fig in ("channels.png", "residuals.png", "seat_bands.png", "ranking.png"):
+        assert (out / fig).stat().st_size > 10_000 and f"]({fig})" in (out / "report.md").read_text()
+    assert r["transient"] is None and r["start_transient"]["significant"] is False
 
 
 def test_road_twin_hidden_tyre_stiffness_named_within_10_percent(twins):
