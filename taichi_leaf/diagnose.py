@@ -282,7 +282,7 @@ def _with_diagnose(exp, dg):
         if key not in DIAGNOSE_KEYS:
             _fail(toml, f"[diagnose] unknown key {key!r}; known: {', '.join(sorted(DIAGNOSE_KEYS))}")
     known = fx.for_kind(exp.kind)
-    cands = dg.get("candidates", list(known))
+    cands = dg.get("candidates", list(fx.default_candidates(exp.kind)))
     if not isinstance(cands, list) or not cands or not all(isinstance(c, str) for c in cands):
         _fail(toml, f"[diagnose] candidates = {cands!r}: must be a non-empty list of effect names")
     for c in cands:
@@ -563,15 +563,19 @@ class RoadModel:
     bodies are sampled at ROAD_OVERSAMPLE x the record's rate and the accelerations put on its times.
 
     What a Variant's parameters redo (the pool's caches, shared by all models of the pool): the preload (stage
-    1, with the baseline friction) per clearance; the static load (stage 2) per (friction, clearance): relaxed
-    with the candidate's friction, the leaves keep the stick forces of loading; the road run (stage 3) per
-    (friction, clearance, vehicle, dashpot). The tyre, the damper and the dashpot (which acts between axle and
-    body, beside the damper) change only stage 3: the static load does not depend on them."""
+    1) and the static load (stage 2) per clearance, both with the baseline friction; the road run (stage 3)
+    per (friction, clearance, vehicle, dashpot), with the candidate's friction from that static load. The
+    record starts mid-drive, so the stick state of the leaves at its first sample is not the static load's
+    under any friction: like the bodies' state it is the start transient, forgotten by [road] skip
+    (README 'Road records'; ``start_transient`` checks it). The tyre, the damper and the dashpot (which acts
+    between axle and body, beside the damper) change only stage 3 too. A synthetic record's drive (``road``
+    given: ``synthesize``) starts from the static load under its own friction, a history the diagnosis'
+    model does not share."""
 
     def __init__(self, rec, times, pool=None, road=None):
         from .road import MeasuredRoad
 
-        self.rec, self.cfg = rec, rec.cfg
+        self.rec, self.cfg, self.synthetic = rec, rec.cfg, road is not None
         self.pool = pool if pool is not None else Models()
         self.stats = self.pool.stats
         self.times = np.asarray(times, float)
@@ -597,12 +601,13 @@ class RoadModel:
 
     def loaded(self, friction, clearance):
         from .vehicle import static_load
+        f = friction if self.synthetic else self.cfg["friction"]
         key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(self.cfg["solver"]),
-               round(float(clearance), 12), repr(self.cfg["vehicle"]), friction.mu_s, friction.mu_k, friction.gamma)
+               round(float(clearance), 12), repr(self.cfg["vehicle"]), f.mu_s, f.mu_k, f.gamma)
         if key not in self.pool.loaded:
             pre = self.preloaded(clearance)
             t0 = time.perf_counter()
-            self.pool.loaded[key] = static_load(pre, self.cfg["vehicle"], friction=friction)
+            self.pool.loaded[key] = static_load(pre, self.cfg["vehicle"], friction=f)
             self.stats["static_loads"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
         return self.pool.loaded[key]
@@ -1092,14 +1097,16 @@ def _calibrate_in_worker(exp, names, start, also, cache=None, design_only=False)
     return trial, {k: stats[k] - before[k] for k in stats}
 
 
-def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
+def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, meanwhile=None):
     """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
     task per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
     either way to round-off; a worker's Taichi has one thread, this process's parallel reductions may add in
     another order). A candidate that holds another one (``effects.contains``) gets the held one's optimum as
     one more start, so that it never fits worse: serially it is calibrated after it; side by side its start
     design runs at once (it needs no optimum) and its refinement, with the design's residuals, as soon as
-    both are done. Returns the trials in ``remaining``'s order."""
+    both are done. ``meanwhile()``: this process's own work, done while the first tasks run (serially:
+    first). Every finished task is reported (its forward runs and wall time). Returns the trials in
+    ``remaining``'s order."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
     stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
@@ -1115,9 +1122,18 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
 
     held = [n for n in remaining if n in after.values()]
     others = [n for n in remaining if n not in after and n not in held]
+    def done(task, name, cost, t0):
+        runs = cost["stand_runs"] + cost["road_runs"]
+        progress(f"diagnose: {' + '.join(sets[name])}{' (start design)' if task == 'design' else ''}: {runs} "
+                 f"forward runs, {time.perf_counter() - t0:.0f} s")
+
     if jobs == 1:
+        if meanwhile:
+            meanwhile()
         for name in held + others + list(after):
+            t0, before = time.perf_counter(), dict(stats)
             trials[name] = calibrate(prob, sets[name], exp.bounds, start=start, also=also(name))
+            done("fit", name, {k: stats[k] - before[k] for k in stats}, t0)
     else:
         # the held ones first, the holders' designs next (a holder has the most parameters: the longest), then
         # the others; a holder's refinement goes first as soon as its design and its held one are done
@@ -1127,19 +1143,23 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
             while ready and len(running) < jobs:
                 task, name = ready.pop(0)
                 running[pool.submit(_calibrate_in_worker, exp, sets[name], start, also(name) if task == "fit" else [],
-                                    designs.get(name), task == "design")] = (task, name)
+                                    designs.get(name), task == "design")] = (task, name, time.perf_counter())
+            if meanwhile:
+                meanwhile()
+                meanwhile = None
             for fut in wait(running, return_when=FIRST_COMPLETED)[0]:
-                task, name = running.pop(fut)
+                task, name, t0 = running.pop(fut)
                 result, cost = fut.result()
                 for k, v in cost.items():
                     stats[k] += v
+                done(task, name, cost, t0)
                 if task == "design":
                     designs[name] = result["cache"]
                 else:
                     trials[name] = result
                 ready[:0] = [("fit", h) for h, h_held in after.items()
                              if h not in trials and h in designs and h_held in trials
-                             and ("fit", h) not in ready and ("fit", h) not in running.values()]
+                             and ("fit", h) not in ready and ("fit", h) not in [v[:2] for v in running.values()]]
     for name, trial in trials.items():
         trial["added"] = name
     return [trials[n] for n in remaining]
@@ -1163,12 +1183,18 @@ def forward_selection(prob, exp, floor, progress, jobs=1):
 
 
 def _forward_selection(prob, exp, floor, progress, jobs, pool):
-    current, r_cur, steps = None, prob.residual(exp.base), []
+    current, steps = None, []
     remaining = list(exp.candidates)
+    base = {}
+
+    def baseline():             # this process's run of the baseline, beside the workers' first candidates
+        base["r"] = prob.residual(exp.base)
+
     while remaining:
         taken = current["names"] if current else []
         trials = _calibrations(prob, exp, taken, remaining, current["values"] if current else None, jobs, progress,
-                               pool)
+                               pool, meanwhile=None if current else baseline)
+        r_cur = current["residual"] if current else base["r"]
         if floor and floor["method"] == "repeats":     # the noise's own correlation (a misfit's is larger)
             rho = floor["rho"]
             n_eff = prob.n * (1 - rho) / (1 + rho)
@@ -1246,9 +1272,9 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
     models = models if models is not None else Models()
     stats0 = dict(models.stats)
     prob = problem(exp, models)
-    r_base = prob.residual(exp.base)
     floor = noise_floor(prob)
     fit, steps = forward_selection(prob, exp, floor, progress, jobs)
+    r_base = prob.residual(exp.base)                  # (run beside the first step's candidates: cached)
     first = steps[0]
     n_eff = steps[-1]["n_eff"]
     r_fit = fit["residual"] if fit else r_base

@@ -11,13 +11,14 @@ off the baseline (they must lie within the bounds).
 * ``leaf_clearance``: ``Spring.clearance`` (``spring.free_leaves``): the lower leaves' tips lowered, apart
   until the spring is loaded; the only effect that changes the mesh (its own preload per value);
 * ``viscous_damping``: a linear dashpot between clamp and eyes, in parallel with the spring, F = c v (on the
-  road: between axle and body, where the suspension damper acts too: the two add up);
+  road: between axle and body, where the suspension damper acts too: the two add up, so road diagnoses
+  try ``suspension_damping`` only unless [diagnose] candidates names it);
 * ``tyre_stiffness`` (road): the tyre's radial stiffness k_t (``Vehicle.tyre_radial_stiffness_kt``);
 * ``suspension_damping`` (road): the suspension damper rate c_susp (``Vehicle.suspension_damping_c``).
 
-What a parameter change redoes in a road forward run (``diagnose.RoadModel``): friction the static load (stage 2,
-relaxed with that friction) and the road run, the clearance all three stages (its own preload), the
-dashpot and the vehicle's parameters only the road run (stage 3: the static load does not depend on them).
+What a parameter change redoes in a road forward run (``diagnose.RoadModel``): the clearance all three stages
+(its own preload and static load), friction, the dashpot and the vehicle's parameters only the road run (stage
+3, from the baseline's static load: the record starts mid-drive, its first stick state unknown either way).
 """
 
 from dataclasses import dataclass, replace
@@ -45,6 +46,7 @@ class Effect:
     geometry: bool = False      # changes the mesh: every value needs its own preload
     kinds: tuple = ("stand", "road")    # record kinds whose model has it
     vehicle_field: str = None   # the Vehicle field it sets (its one parameter); default bounds x0.5 .. x2
+    road_equivalent: str = None  # on road records the same force law as this effect: not a default candidate there
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ EFFECTS = {e.name: e for e in (
     Effect("leaf_clearance", "gaps between the leaves: lower leaves' tips lowered, touching only when loaded",
            (Param("clearance", "m", 0.0, 0.005, 1e-4, "Spring.clearance"),), geometry=True),
     Effect("viscous_damping", "linear viscous dashpot in parallel with the spring, F = c v",
-           (Param("c", "N s/m", 0.0, 1e6, 1.0, "dashpot coefficient"),)),
+           (Param("c", "N s/m", 0.0, 1e6, 1.0, "dashpot coefficient"),), road_equivalent="suspension_damping"),
     Effect("tyre_stiffness", "the tyre's radial stiffness differs from the vehicle's",
            (Param("k_t", "N/m", 0.0, 0.0, 0.0, "Vehicle.tyre_radial_stiffness_kt"),), kinds=("road",),
            vehicle_field="tyre_radial_stiffness_kt"),
@@ -88,8 +90,15 @@ def effect(name):
 
 
 def for_kind(kind):
-    """The names of the effects a record of ``kind`` can be diagnosed with (the default candidates)."""
+    """The names of the effects a record of ``kind`` can be diagnosed with."""
     return tuple(n for n, e in EFFECTS.items() if kind in e.kinds)
+
+
+def default_candidates(kind):
+    """The effects a diagnosis of ``kind`` records tries when [diagnose] names none: ``for_kind``'s, less
+    those that are another one's force law there (road: the dashpot between axle and body is the suspension
+    damper, c adds to c_susp; calibrating both would fit one effect twice)."""
+    return tuple(n for n in for_kind(kind) if not (kind == "road" and EFFECTS[n].road_equivalent))
 
 
 def default_bounds(name, spring, base=None):

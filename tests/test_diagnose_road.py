@@ -70,7 +70,8 @@ def test_band_limiting_response_is_the_weightings_butterworth_band():
 
 def test_vehicle_effects_set_the_vehicle_within_bounds_around_the_baseline():
     """tyre_stiffness and suspension_damping change only their Vehicle field; default bounds 0.5 .. 2 x the
-    baseline's; road records get all six effects as default candidates, stand records the four others."""
+    baseline's; road records may take all six effects, and try all but viscous_damping by default (on the road
+    its dashpot is the suspension damper's force law), stand records the four others."""
     rec = dg.load_record(RUN, read_data=False, road_run=True)
     base = rec.base
     v = dg.fx.apply("suspension_damping", {"c_susp": 7000.0}, dg.fx.apply("tyre_stiffness", {"k_t": 3.3e6}, base))
@@ -79,6 +80,8 @@ def test_vehicle_effects_set_the_vehicle_within_bounds_around_the_baseline():
     assert dg.fx.default_bounds("tyre_stiffness", rec.cfg["spring"], base) == {"k_t": (1.5e6, 6e6)}
     assert dg.fx.baseline_values("suspension_damping", base) == {"c_susp": 6000.0}
     assert set(dg.fx.for_kind("road")) == set(dg.fx.EFFECTS)
+    assert set(dg.fx.default_candidates("road")) == set(dg.fx.EFFECTS) - {"viscous_damping"}
+    assert dg.fx.default_candidates("stand") == dg.fx.for_kind("stand")
     assert set(dg.fx.for_kind("stand")) == set(dg.fx.EFFECTS) - {"tyre_stiffness", "suspension_damping"}
 
 
