@@ -4,18 +4,6 @@ import pytest
 
 import taichi_leaf
 
-# the modules whose tests run sweeps on Dask: one xdist group, so they share one session LocalCluster (its
-# worker processes compile the kernels once) and do not compile side by side in two clusters
-DASK_MODULES = ("test_sensitivity", "test_sweep", "test_uncertainty", "test_study_paired")
-
-
-def pytest_collection_modifyitems(items):
-    """xdist groups for `--dist loadgroup` (the README's test command): a module per group, as loadfile, but
-    DASK_MODULES in one."""
-    for item in items:
-        name = item.module.__name__.rsplit(".", 1)[-1]
-        item.add_marker(pytest.mark.xdist_group("dask" if name in DASK_MODULES else name))
-
 
 @pytest.fixture(scope="session", autouse=True)
 def taichi_backend():

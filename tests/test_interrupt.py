@@ -134,10 +134,13 @@ def test_interrupted_preload_reports_its_stage(reference, monkeypatch):
 
 
 def _held():
-    """Bytes allocated and not garbage, but Taichi's own (its kernel launches keep ~56 B per array argument in a
-    cache that levels off at ~30 kB)."""
+    """Bytes allocated and not garbage by this package, numpy and this test: not Taichi's own (its kernel
+    launches keep ~56 B per array argument in a cache that levels off at ~30 kB), nor what other threads of
+    the process allocate meanwhile (the session's Dask client, when the sweep tests ran in this worker before:
+    ~130 B per sample's time here, its heartbeats and logs)."""
     gc.collect()
-    snap = tracemalloc.take_snapshot().filter_traces([tracemalloc.Filter(False, "*/taichi/*")])
+    keep = [tracemalloc.Filter(True, pattern) for pattern in ("*/taichi_leaf/*", "*/numpy/*", __file__)]
+    snap = tracemalloc.take_snapshot().filter_traces(keep)
     return sum(s.size for s in snap.statistics("filename"))
 
 
