@@ -1122,6 +1122,7 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, mean
 
     held = [n for n in remaining if n in after.values()]
     others = [n for n in remaining if n not in after and n not in held]
+
     def done(task, name, cost, t0):
         runs = cost["stand_runs"] + cost["road_runs"]
         progress(f"diagnose: {' + '.join(sets[name])}{' (start design)' if task == 'design' else ''}: {runs} "
@@ -1155,11 +1156,10 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, mean
                 done(task, name, cost, t0)
                 if task == "design":
                     designs[name] = result["cache"]
+                    ready[:0] = [("fit", name)] if after[name] in trials else []
                 else:
                     trials[name] = result
-                ready[:0] = [("fit", h) for h, h_held in after.items()
-                             if h not in trials and h in designs and h_held in trials
-                             and ("fit", h) not in ready and ("fit", h) not in [v[:2] for v in running.values()]]
+                    ready[:0] = [("fit", h) for h, h_held in after.items() if h_held == name and h in designs]
     for name, trial in trials.items():
         trial["added"] = name
     return [trials[n] for n in remaining]
