@@ -39,7 +39,7 @@ def main():
     models = dg.Models()
     road = dataclasses.replace(rec.cfg["road"], duration=a.duration + a.lead)
     t0 = time.perf_counter()
-    sig = models.get(rec, np.arange(int(round(road.duration * fs))) / fs, road=road).signals(variant)
+    sig = models.get(rec, np.arange(int(round(road.duration * fs))) / fs, road=road).run(variant)
     keep = sig["time_s"] >= a.lead
     truth = {k: v[keep] - (a.lead if k == "time_s" else 0.0) for k, v in sig.items()}
     print(f"truth: {road.duration:g} s in {time.perf_counter() - t0:.0f} s", flush=True)

@@ -520,15 +520,20 @@ class StandModel:
             self.stats["wall_s"] += time.perf_counter() - t0
         return self.pool.preloads[key]
 
-    def _fe(self, friction, clearance):
-        """(time, deflection, force, velocity) of an FE stand run, cached."""
+    def run_key(self, variant):
+        """What a stand run of ``variant`` depends on (the dashpot adds to a run)."""
+        f = variant.friction
+        return (f.mu_s, f.mu_k, f.gamma, round(float(variant.clearance), 12))
+
+    def run(self, variant):
+        """(time, deflection, force, velocity) of the FE stand run of ``variant``, cached."""
         from .stages import stand_test
-        key = (friction.mu_s, friction.mu_k, friction.gamma, round(float(clearance), 12))
+        key = self.run_key(variant)
         if key not in self._runs:
-            pre = self.preloaded(clearance)
+            pre = self.preloaded(variant.clearance)
             t0 = time.perf_counter()
             c = self.cfg
-            r = stand_test(pre, c["amplitude"], c["frequency"], c["cycles"], c["offset"], friction=friction,
+            r = stand_test(pre, c["amplitude"], c["frequency"], c["cycles"], c["offset"], friction=variant.friction,
                            t_ramp=self.rec.t_ramp, samples_per_cycle=self.samples_per_cycle)
             if r["status"] != "done":       # stopped by SIGINT / SIGTERM: a partial run must not enter the cache
                 interrupt.reraise()
@@ -548,7 +553,7 @@ class StandModel:
         """(displacement, force) as the sensors would record them (``filtered``: through their low-pass), on
         the time grid up to the end of the excitation."""
         self.stats["requests"] += 1
-        t, d, F, v = self._fe(variant.friction, variant.clearance)
+        t, d, F, v = self.run(variant)
         ts = self.times[self.window(self.cfg["cycles"])]
         force = np.interp(ts, t, F) + fx.dashpot_force(variant.dashpot, np.interp(ts, t, v))
         lp = self.rec.lowpass if filtered else None
@@ -585,6 +590,7 @@ class RoadModel:
         self.t0 = 0.0 if road is not None else float(self.times[0]) - 0.5 / (self.fs * ROAD_OVERSAMPLE)
         self.road = road if road is not None else MeasuredRoad(self.times, rec.data["road_m"], self.fs,
                                                                speed=self.cfg["speed"], start=self.t0)
+        self.key = model_key(rec, self.times, road)
         self._runs = {}
 
     def preloaded(self, clearance):
@@ -612,13 +618,18 @@ class RoadModel:
             self.stats["wall_s"] += time.perf_counter() - t0
         return self.pool.loaded[key]
 
-    def signals(self, variant):
+    def run_key(self, variant):
+        """What a road run of ``variant`` depends on."""
+        f = variant.friction
+        return (f.mu_s, f.mu_k, f.gamma, round(float(variant.clearance), 12), repr(variant.vehicle),
+                float(variant.dashpot))
+
+    def run(self, variant):
         """The road run's signals (vehicle.SIGNAL_COLUMNS at the record's rate, time from the road's start) of
         ``variant``, cached."""
         from .vehicle import road_run
         f = variant.friction
-        key = (f.mu_s, f.mu_k, f.gamma, round(float(variant.clearance), 12), repr(variant.vehicle),
-               float(variant.dashpot))
+        key = self.run_key(variant)
         if key not in self._runs:
             ld = self.loaded(f, variant.clearance)
             v = variant.vehicle
@@ -637,7 +648,7 @@ class RoadModel:
         """{acc_seat, acc_body, acc_axle} on the record's times, as the sensors would record them
         (``filtered``: through their low-pass)."""
         self.stats["requests"] += 1
-        sig = self.signals(variant)
+        sig = self.run(variant)
         lp = self.rec.lowpass if filtered else None
         return {c: sensor(np.interp(self.times, sig["time_s"] + self.t0, sig[c]), self.fs, lp) for c in ROAD_CHANNELS}
 
@@ -863,18 +874,21 @@ def gap(r):
     return float(np.sqrt(np.mean(r * r)))
 
 
-def calibrate(prob, names, bounds, start=None, also=(), cache=None, design_only=False):
-    """Best parameters of the effects ``names`` (switched on together) within their bounds: a scrambled Sobol
-    design over the bounds of the new effect's parameters (``design_points``, seed 0; those of the effects
-    taken before at ``start``, their optimum), the baseline and the points that ``start`` and the optima
-    ``also`` give (``effects.start_values``: an effect that holds another, static/kinetic friction, starts at
-    the constant-mu optimum, taken before or of the same step, too: the design cannot find the ridge
-    mu_s = mu_k, and there gamma has no effect, so the design still spans all its parameters), then
-    ``refine`` from the best of them (boxes of 1/8 of the bounds for the new parameters, about the design's
-    spacing, 5 % for the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys,
-    free, lo, hi, k, evaluations). ``design_only``: only the starts that need no ``also`` evaluated,
-    returned as dict(cache) (residuals by point) for a later call's ``cache``: the same fit as one call."""
-    base = prob.exp.base
+def calibration(base, names, bounds, start=None, also=lambda: []):
+    """The calibration of the effects ``names`` (switched on together) within their bounds, as a generator:
+    it yields lists of points (effects {name: {param: value}} over ``base``), is sent their residuals, and
+    returns the fit; it yields None while it waits for ``also()`` (``calibrate`` drives it in this process,
+    ``_calibrations`` several side by side, their points spread over worker processes).
+
+    A scrambled Sobol design over the bounds of the new effect's parameters (``design_points``, seed 0; those
+    of the effects taken before at ``start``, their optimum), the baseline and the points that ``start`` and
+    the optima ``also()`` give (``effects.start_values``: an effect that holds another, static/kinetic
+    friction, starts at the constant-mu optimum, taken before or of the same step, too: the design cannot find
+    the ridge mu_s = mu_k, and there gamma has no effect, so the design still spans all its parameters;
+    ``also()`` is None until that optimum is known, and the design is evaluated first), then ``refine`` from
+    the best of them (boxes of 1/8 of the bounds for the new parameters, about the design's spacing, 5 % for
+    the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys, free, lo, hi, k,
+    evaluations)."""
     keys = [(n, p) for n in names for p in fx.effect(n).params]
     lo = np.array([bounds[n][p.name][0] for n, p in keys])
     hi = np.array([bounds[n][p.name][1] for n, p in keys])
@@ -892,7 +906,7 @@ def calibrate(prob, names, bounds, start=None, also=(), cache=None, design_only=
 
     start = start or {}
     x_start, known = point({n: start[n] for n in names if n in start}, b0)     # the effects' own optima
-    cache = dict(cache or {})
+    cache = {}
 
     def values(xf):
         x = lo.copy()
@@ -902,30 +916,60 @@ def calibrate(prob, names, bounds, start=None, also=(), cache=None, design_only=
             out[n][p.name] = float(v)
         return out
 
-    def res(xf):
-        key = tuple(np.round(xf, 12))
-        if key not in cache:
-            cache[key] = prob.residual(variant_of(base, values(xf)))
-        return cache[key]
+    def res(points):
+        """The residuals of ``points`` (free parameters): the new ones asked for in one batch."""
+        new = {}
+        for xf in points:
+            if _point_key(xf) not in cache:
+                new.setdefault(_point_key(xf), xf)
+        if new:
+            got = yield [values(xf) for xf in new.values()]
+            cache.update(zip(new, got))
+        return [cache[_point_key(xf)] for xf in points]
 
     d = int(free.sum())
     fit = dict(names=list(names), keys=keys, free=free, lo=lo, hi=hi, k=d)
     if d == 0:
-        r = res(np.empty(0))
+        r, = yield from res([np.empty(0)])
         return dict(fit, values=values(np.empty(0)), residual=r, jac=np.empty((len(r), 0)), evaluations=1)
     lo_f, hi_f, new = lo[free], hi[free], ~known[free]
-    starts = [b0[free]] + [point(o, x_start)[0][free] for o in (start, *(() if design_only else also))]
+    starts = [b0[free], point(start, x_start)[0][free]]
     if new.any():                  # the design spans the new parameters, those taken before at their optimum
         sobol = qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum())))
         for u in sobol:
             x = x_start[free].copy()
             x[new] = lo_f[new] + u * (hi_f[new] - lo_f[new])
             starts.append(x)
-    x0 = min(starts, key=lambda x: _sse(res(x)))
-    if design_only:
-        return dict(cache=cache)
-    x, J = refine(res, x0, lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
-    return dict(fit, values=values(x), residual=res(x), jac=J, evaluations=len(cache))
+    yield from res(starts)
+    while (held := also()) is None:
+        yield None
+    starts[2:2] = [point(o, x_start)[0][free] for o in held]
+    sse = [_sse(r) for r in (yield from res(starts))]
+    x0 = starts[int(np.argmin(sse))]
+    x, J = yield from refine(res, x0, lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
+    return dict(fit, values=values(x), residual=cache[_point_key(x)], jac=J, evaluations=len(cache))
+
+
+def _point_key(xf):
+    return tuple(np.round(xf, 12))
+
+
+def calibrate(prob, names, bounds, start=None, also=()):
+    """``calibration`` driven in this process, its residuals from ``prob``."""
+    base = prob.exp.base
+    return _drive(calibration(base, names, bounds, start, lambda: list(also)),
+                  lambda points: [prob.residual(variant_of(base, p)) for p in points])
+
+
+def _drive(gen, evaluate):
+    """Run the generator ``gen`` to its return value, sending it ``evaluate`` of what it yields."""
+    reply = None
+    while True:
+        try:
+            points = gen.send(reply)
+        except StopIteration as stop:
+            return stop.value
+        reply = evaluate(points)
 
 
 def design_points(d):
@@ -934,24 +978,27 @@ def design_points(d):
 
 
 def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
-    """Bounded Gauss-Newton on a regression Jacobian: each iteration runs 2 d + 1 points of a Sobol design in
-    a box about the best point (half-widths ``half``, halved every iteration), fits the
-    residual vector linearly in the parameters over them (numpy lstsq: the fit averages the forward model's
-    roughness, which a finite-difference step would follow) and takes the bounded linear least-squares step
-    (scipy.optimize.lsq_linear). Returns (best point evaluated, the last regression Jacobian)."""
+    """Bounded Gauss-Newton on a regression Jacobian (a generator, as ``calibration``; ``res(points)`` yields
+    the points' residuals): each iteration runs 2 d + 1 points of a Sobol design in a box about the best point
+    (half-widths ``half``, halved every iteration), fits the residual vector linearly in the parameters over
+    them (numpy lstsq: the fit averages the forward model's roughness, which a finite-difference step would
+    follow) and takes the bounded linear least-squares step (scipy.optimize.lsq_linear). Returns (best point
+    evaluated, the last regression Jacobian)."""
     d = len(x0)
     x, half = np.asarray(x0, float), np.asarray(half, float)
     J = None
     for it in range(iterations):
         u = qmc.Sobol(d, scramble=True, seed=it + 1).random(2 ** math.ceil(math.log2(2 * d + 1)))[: 2 * d + 1]
         P = np.vstack([x, np.clip(x + (2 * u - 1) * half, lo, hi)])
-        R = np.array([res(p) for p in P])
+        R = np.array((yield from res(list(P))))
         A = np.column_stack([np.ones(len(P)), P - x])
         coef = np.linalg.lstsq(A, R, rcond=None)[0]
         J = coef[1:].T
         step = lsq_linear(J, -coef[0], bounds=(lo - x, hi - x)).x
         cand = np.clip(x + step, lo, hi)
-        x = min([cand, *P], key=lambda p: _sse(res(p)))
+        r_cand, = yield from res([cand])
+        sse = [_sse(r) for r in (r_cand, *R)]
+        x = [cand, *P][int(np.argmin(sse))]
         half = 0.5 * half
     return x, J
 
@@ -1075,7 +1122,7 @@ def _with(names, name):
     return [n for n in names if n not in drop] + [name]
 
 
-_WORKER = {}     # a calibration worker process's problem, per experiment (``_calibrate_in_worker``)
+_WORKER = {}     # a worker process's problem, per experiment (``_run_in_worker``)
 
 
 def _worker_init(arch):
@@ -1083,9 +1130,23 @@ def _worker_init(arch):
     taichi_leaf.init(arch=arch, threads=1)
 
 
-def _calibrate_in_worker(exp, names, start, also, cache=None, design_only=False):
-    """``calibrate`` in a worker process, on its own Models pool (kept for the process's later candidates);
-    returns (trial, the forward runs it cost)."""
+def _models(prob):
+    """The distinct models of a problem's records (repeated records of one excitation share one)."""
+    return list({part[1].key: part[1] for part in prob.parts}.values())
+
+
+def _runs_key(prob, variant):
+    return tuple(m.run_key(variant) for m in _models(prob))
+
+
+def _has_runs(prob, variant):
+    return all(m.run_key(variant) in m._runs for m in _models(prob))
+
+
+def _run_in_worker(exp, variant):
+    """The forward runs of ``variant`` for the records of ``exp`` in a worker process (its own Models pool,
+    kept for the process's later runs: preloads, static loads): returns (runs [(model key, run key, run)],
+    their cost), which ``_store_runs`` puts into another process's models."""
     key = repr(exp.path)
     if key not in _WORKER:
         _WORKER.clear()
@@ -1093,23 +1154,33 @@ def _calibrate_in_worker(exp, names, start, also, cache=None, design_only=False)
     prob = _WORKER[key]
     stats = prob.parts[0][1].stats
     before = dict(stats)
-    trial = calibrate(prob, names, exp.bounds, start=start, also=also, cache=cache, design_only=design_only)
-    return trial, {k: stats[k] - before[k] for k in stats}
+    runs = [(m.key, m.run_key(variant), m.run(variant)) for m in _models(prob)]
+    return runs, {k: stats[k] - before[k] for k in stats}
 
 
-def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, meanwhile=None):
-    """Every remaining candidate calibrated jointly with ``taken``: in this process, or with jobs > 1 one
-    task per worker process of ``pool`` at a time (the forward runs are serial loops: the same trials
-    either way to round-off; a worker's Taichi has one thread, this process's parallel reductions may add in
-    another order). A candidate that holds another one (``effects.contains``) gets the held one's optimum as
-    one more start, so that it never fits worse: serially it is calibrated after it; side by side its start
-    design runs at once (it needs no optimum) and its refinement, with the design's residuals, as soon as
-    both are done. ``meanwhile()``: this process's own work, done while the first tasks run (serially:
-    first). Every finished task is reported (its forward runs and wall time). Returns the trials in
+def _store_runs(prob, runs):
+    models = {m.key: m for m in _models(prob)}
+    for model_key_, run_key, run in runs:
+        models[model_key_]._runs[run_key] = run
+
+
+def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
+    """Every remaining candidate calibrated jointly with ``taken`` (``calibration``): in this process one after
+    the other, or with jobs > 1 side by side, every forward run a task of ``pool``'s worker processes, at most
+    ``jobs`` at a time, so that no worker idles while a candidate waits on one run (the runs are serial
+    loops: the same trials either way to round-off; a worker's Taichi has one thread, this process's parallel
+    reductions may add in another order). The runs come back into this process's models, where the residuals
+    are taken; a run two candidates ask for is made once. Runs go out by the candidates' rank: a held one
+    (that another holds, ``effects.contains``) first, then its holders, then the others. A holder gets the held
+    one's optimum as one more start, so that it never fits worse: serially it is calibrated after it; side by
+    side its start design runs at once and its refinement when the held one is done. Every finished
+    candidate is reported (the forward runs it asked for and its wall time). Returns the trials in
     ``remaining``'s order."""
+    import heapq
     from concurrent.futures import FIRST_COMPLETED, wait
 
     stats = prob.parts[0][1].stats     # (the Models pool's, shared by the parts)
+    base = exp.base
     sets = {name: _with(taken, name) for name in remaining}
     after = {n: fx.contains(n) for n in remaining if fx.contains(n) in remaining}   # candidate -> the one it holds
     progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets.values())}"
@@ -1118,51 +1189,78 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, mean
     trials = {}
 
     def also(name):
-        return [trials[after[name]]["values"]] if name in after else []
+        if name not in after:
+            return []
+        return [trials[after[name]]["values"]] if after[name] in trials else None
 
     held = [n for n in remaining if n in after.values()]
-    others = [n for n in remaining if n not in after and n not in held]
+    order = held + list(after) + [n for n in remaining if n not in after and n not in held]
+    gens = {n: calibration(base, sets[n], exp.bounds, start, lambda n=n: also(n)) for n in order}
+    runs, t0 = dict.fromkeys(order, 0), dict.fromkeys(order, time.perf_counter())
 
-    def done(task, name, cost, t0):
-        runs = cost["stand_runs"] + cost["road_runs"]
-        progress(f"diagnose: {' + '.join(sets[name])}{' (start design)' if task == 'design' else ''}: {runs} "
-                 f"forward runs, {time.perf_counter() - t0:.0f} s")
+    def finished(name, trial):
+        trials[name] = trial
+        progress(f"diagnose: {' + '.join(sets[name])}: {runs[name]} forward runs, {time.perf_counter() - t0[name]:.0f} s")
+
+    def count():
+        return stats["stand_runs"] + stats["road_runs"]
 
     if jobs == 1:
-        if meanwhile:
-            meanwhile()
-        for name in held + others + list(after):
-            t0, before = time.perf_counter(), dict(stats)
-            trials[name] = calibrate(prob, sets[name], exp.bounds, start=start, also=also(name))
-            done("fit", name, {k: stats[k] - before[k] for k in stats}, t0)
-    else:
-        # the held ones first, the holders' designs next (a holder has the most parameters: the longest), then
-        # the others; a holder's refinement goes first as soon as its design and its held one are done
-        ready = [("fit", n) for n in held] + [("design", n) for n in after] + [("fit", n) for n in others]
-        designs, running = {}, {}
-        while ready or running:
-            while ready and len(running) < jobs:
-                task, name = ready.pop(0)
-                running[pool.submit(_calibrate_in_worker, exp, sets[name], start, also(name) if task == "fit" else [],
-                                    designs.get(name), task == "design")] = (task, name, time.perf_counter())
-            if meanwhile:
-                meanwhile()
-                meanwhile = None
-            for fut in wait(running, return_when=FIRST_COMPLETED)[0]:
-                task, name, t0 = running.pop(fut)
-                result, cost = fut.result()
-                for k, v in cost.items():
-                    stats[k] += v
-                done(task, name, cost, t0)
-                if task == "design":
-                    designs[name] = result["cache"]
-                    ready[:0] = [("fit", name)] if after[name] in trials else []
-                else:
-                    trials[name] = result
-                    ready[:0] = [("fit", h) for h, h_held in after.items() if h_held == name and h in designs]
-    for name, trial in trials.items():
-        trial["added"] = name
-    return [trials[n] for n in remaining]
+        for name in order:
+            t0[name], before = time.perf_counter(), count()
+            trial = _drive(gens[name], lambda points: [prob.residual(variant_of(base, p)) for p in points])
+            runs[name] = count() - before
+            finished(name, trial)
+        return [dict(trials[n], added=n) for n in remaining]
+
+    rank = {n: i for i, n in enumerate(order)}
+    waiting, blocked, queue, queued, running = {}, set(), [], set(), {}
+
+    def advance(name, reply):
+        """Send ``reply`` to ``name``'s calibration until it needs runs not made yet (queued), waits on
+        ``also`` or is done."""
+        while True:
+            try:
+                points = gens[name].send(reply)
+            except StopIteration as stop:
+                return finished(name, stop.value)
+            if points is None:
+                return blocked.add(name)
+            variants = [variant_of(base, p) for p in points]
+            missing = [v for v in variants if not _has_runs(prob, v)]
+            if not missing:
+                reply = [prob.residual(v) for v in variants]
+                continue
+            waiting[name] = variants
+            for v in missing:
+                key = _runs_key(prob, v)
+                if key not in queued:
+                    queued.add(key)
+                    heapq.heappush(queue, (rank[name], len(queued), v, name))
+            return
+
+    for name in order:
+        advance(name, None)
+    while True:
+        for name in [n for n in blocked if also(n) is not None]:
+            blocked.discard(name)
+            advance(name, None)
+        if len(trials) == len(order):
+            return [dict(trials[n], added=n) for n in remaining]
+        while queue and len(running) < jobs:
+            _, _, v, name = heapq.heappop(queue)
+            running[pool.submit(_run_in_worker, exp, v)] = name
+        if not running:
+            raise RuntimeError(f"diagnose: {sorted(blocked)} wait for candidates that are not calibrated")
+        for fut in wait(running, return_when=FIRST_COMPLETED)[0]:
+            name = running.pop(fut)
+            made, cost = fut.result()
+            _store_runs(prob, made)
+            for k, v in cost.items():
+                stats[k] += v
+            runs[name] += cost["stand_runs"] + cost["road_runs"]
+        for name in [n for n, vs in waiting.items() if all(_has_runs(prob, v) for v in vs)]:
+            advance(name, [prob.residual(v) for v in waiting.pop(name)])
 
 
 def forward_selection(prob, exp, floor, progress, jobs=1):
@@ -1185,16 +1283,11 @@ def forward_selection(prob, exp, floor, progress, jobs=1):
 def _forward_selection(prob, exp, floor, progress, jobs, pool):
     current, steps = None, []
     remaining = list(exp.candidates)
-    base = {}
-
-    def baseline():             # this process's run of the baseline, beside the workers' first candidates
-        base["r"] = prob.residual(exp.base)
-
     while remaining:
         taken = current["names"] if current else []
         trials = _calibrations(prob, exp, taken, remaining, current["values"] if current else None, jobs, progress,
-                               pool, meanwhile=None if current else baseline)
-        r_cur = current["residual"] if current else base["r"]
+                               pool)
+        r_cur = current["residual"] if current else prob.residual(exp.base)     # (a start of every candidate)
         if floor and floor["method"] == "repeats":     # the noise's own correlation (a misfit's is larger)
             rho = floor["rho"]
             n_eff = prob.n * (1 - rho) / (1 + rho)
@@ -1274,7 +1367,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
     prob = problem(exp, models)
     floor = noise_floor(prob)
     fit, steps = forward_selection(prob, exp, floor, progress, jobs)
-    r_base = prob.residual(exp.base)                  # (run beside the first step's candidates: cached)
+    r_base = prob.residual(exp.base)                  # (a start of every candidate: cached)
     first = steps[0]
     n_eff = steps[-1]["n_eff"]
     r_fit = fit["residual"] if fit else r_base
@@ -1649,7 +1742,7 @@ def _synth_road(rec, out, variant, effects, noise, fs, seed, models, repeats=1):
     cfg, tab = rec.cfg, rec.cfg["tables"]
     lead = round(rec.skip * fs) / fs            # whole samples: the record's times on the model's grid
     road = replace(cfg["road"], duration=cfg["road"].duration + lead)
-    sig = models.get(rec, np.arange(int(round(road.duration * fs))) / fs, road=road).signals(variant)
+    sig = models.get(rec, np.arange(int(round(road.duration * fs))) / fs, road=road).run(variant)
     keep = sig["time_s"] >= lead
     sig = {k: v[keep] - (lead if k == "time_s" else 0.0) for k, v in sig.items()}
     out.mkdir(parents=True, exist_ok=True)

@@ -278,77 +278,101 @@ def test_candidates_calibrated_side_by_side_give_the_serial_answer(tmp_path):
         dg.diagnose(exp, jobs=0)
 
 
-def test_a_candidate_that_holds_another_starts_its_design_at_once_and_refines_after_it():
-    """_calibrations with jobs = 2: static/kinetic friction (which holds constant friction) runs its start
-    design at once, beside interleaf_friction, and its refinement (with the design's residuals, ``cache``)
-    only after the interleaf_friction trial, with its optimum as a start (``also``); the others start as a
-    worker frees, at most two tasks at a time; the trials come back in the candidates' order. (Stub
-    calibrations on threads: the order of events, not the physics, which the test above and
-    tests/test_diagnose.py check.)"""
-    import threading
-    import time
-    from concurrent.futures import ThreadPoolExecutor
+class _StubModel:
+    """A model whose 'run' is analytic in the friction and the clearance (the dashpot adds to a run, as on the
+    stand): the scheduling of calibrations, not the physics, which the test above and tests/test_diagnose.py
+    check."""
 
-    log, lock, running = [], threading.Lock(), [0, 0]
+    key = "stub"
 
-    def fake(exp, names, start, also, cache=None, design_only=False):
-        task = "design" if design_only else "fit"
-        with lock:
-            running[0] += 1
-            running[1] = max(running[1], running[0])
-            log.append(("start", task, names[-1], also, cache))
-        time.sleep(0.05 if names[-1] == "interleaf_friction" else 0.01)
-        with lock:
-            running[0] -= 1
-            log.append(("done", task, names[-1], None, None))
-        if design_only:
-            return dict(cache={"design of": names[-1]}), dict(stand_runs=2, road_runs=0, wall_s=0.0)
-        return dict(values={names[-1]: {"x": len(log)}}), dict(stand_runs=1, road_runs=0, wall_s=0.0)
+    def __init__(self, stats):
+        self.stats, self._runs = stats, {}
 
-    stats = dict(stand_runs=0, road_runs=0, wall_s=0.0)
-    prob = type("P", (), {"parts": [(None, type("M", (), {"stats": stats})())]})()
-    remaining = ["static_kinetic_friction", "viscous_damping", "interleaf_friction", "leaf_clearance"]
-    with pytest.MonkeyPatch.context() as mp, ThreadPoolExecutor(2) as pool:
-        mp.setattr(dg, "_calibrate_in_worker", fake)
-        trials = dg._calibrations(prob, None, [], remaining, None, 2, lambda s: None, pool)
-    assert [t["added"] for t in trials] == remaining
-    starts = [e[1:] for e in log if e[0] == "start"]
-    assert [s[:2] for s in starts[:2]] == [("fit", "interleaf_friction"), ("design", "static_kinetic_friction")]
-    assert running[1] == 2
-    held_done = log.index(("done", "fit", "interleaf_friction", None, None))
-    sk = [i for i, e in enumerate(log) if e[:3] == ("start", "fit", "static_kinetic_friction")]
-    assert len(sk) == 1 and sk[0] > held_done
-    assert log[sk[0]][3] == [trials[2]["values"]] and log[sk[0]][4] == {"design of": "static_kinetic_friction"}
-    assert all(s[2] == [] and s[3] is None for s in starts if s[1] != "static_kinetic_friction")
-    assert stats["stand_runs"] == 4 + 2
+    def run_key(self, v):
+        f = v.friction
+        return (f.mu_s, f.mu_k, f.gamma, round(v.clearance, 12))
+
+    def run(self, v):
+        key = self.run_key(v)
+        if key not in self._runs:
+            self.stats["stand_runs"] += 1
+            f = v.friction
+            self._runs[key] = np.array([f.mu_s - 0.35, f.mu_k - 0.25, 1e-3 * (f.gamma - 40.0),
+                                        f.mu_s * f.mu_k - 0.09, 50.0 * v.clearance - 0.1])
+        return self._runs[key]
 
 
-def test_a_design_run_first_then_refined_with_its_residuals_is_the_one_call_fit():
-    """calibrate(design_only=True) then calibrate(cache=...) (what a side-by-side holder does) evaluates each
-    point once and gives the one call's fit exactly (the same points, starts and order): a stub problem whose
-    residual is analytic in (mu_s, mu_k, gamma), no forward runs."""
+class _StubProblem:
+    def __init__(self, exp):
+        self.exp, self.stats = exp, dict(stand_runs=0, road_runs=0, wall_s=0.0)
+        self.parts = [(None, _StubModel(self.stats))]
+
+    def residual(self, v):
+        return np.append(self.parts[0][1].run(v), 1e-4 * (v.dashpot - 300.0))
+
+
+def _stub_experiment():
     from taichi_leaf import effects as fx
     from taichi_leaf.contact import Friction
 
-    calls = []
+    bounds = {"interleaf_friction": {"mu": (0.0, 1.0)},
+              "static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)},
+              "viscous_damping": {"c": (0.0, 1000.0)}, "leaf_clearance": {"clearance": (0.0, 0.005)}}
+    return type("E", (), {"base": fx.Variant(Friction(0.2, 0.2, 0.0)), "bounds": bounds, "path": "stub"})()
 
-    class Stub:
-        exp = type("E", (), {"base": fx.Variant(Friction(0.2, 0.2, 0.0))})()
 
-        def residual(self, variant):
-            f = variant.friction
-            calls.append((f.mu_s, f.mu_k, f.gamma))
-            return np.array([f.mu_s - 0.35, f.mu_k - 0.25, 1e-3 * (f.gamma - 40.0), f.mu_s * f.mu_k - 0.09])
+def test_calibrations_side_by_side_spread_their_runs_over_the_workers_and_give_the_serial_trials():
+    """_calibrations with jobs = 2 (stub runs on two threads standing in for the worker processes): the trials
+    equal the serial ones exactly (the same points, starts and order), every run is made once (the serial
+    count), two runs are in flight at once and never more; static/kinetic friction (which holds constant
+    friction) runs only its start design (gamma != 0: design_points(3) runs) before the interleaf_friction
+    trial is done, its refinement after; a second step whose runs are all cached (the held one done at once,
+    its holder waiting for it) gives the same trials without a run."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
 
-    bounds = {"static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)}}
-    also = [{"interleaf_friction": {"mu": 0.3}}]
-    names = ["static_kinetic_friction"]
-    whole = dg.calibrate(Stub(), names, bounds, also=also)
-    n_whole, calls[:] = len(calls), []
-    first = dg.calibrate(Stub(), names, bounds, design_only=True)
-    n_design = len(calls)
-    split = dg.calibrate(Stub(), names, bounds, also=also, cache=first["cache"])
-    assert n_design == len(first["cache"]) == 1 + dg.design_points(3)          # baseline + the Sobol design
-    assert len(calls) == n_whole and len(set(calls)) == len(calls)            # no point evaluated twice
-    assert split["values"] == whole["values"] and split["evaluations"] == whole["evaluations"]
-    np.testing.assert_array_equal(split["residual"], whole["residual"])
+    exp = _stub_experiment()
+    remaining = ["static_kinetic_friction", "viscous_damping", "interleaf_friction", "leaf_clearance"]
+    serial_prob = _StubProblem(exp)
+    serial = dg._calibrations(serial_prob, exp, [], remaining, None, 1, lambda s: None, None)
+
+    log, lock, in_flight = [], threading.Lock(), [0, 0]
+    both = threading.Barrier(2, timeout=10)     # the first two runs wait for each other: two at once
+    worker = threading.local()
+
+    def fake(exp_, variant):
+        with lock:
+            in_flight[0] += 1
+            in_flight[1] = max(in_flight)
+            first = sum(e[0] == "start" for e in log) < 2
+            log.append(("start", variant.friction.gamma))
+        if first:
+            both.wait()
+        if not hasattr(worker, "prob"):
+            worker.prob = _StubProblem(exp_)
+        m = worker.prob.parts[0][1]
+        before = m.stats["stand_runs"]
+        made = [(m.key, m.run_key(variant), m.run(variant))]
+        with lock:
+            in_flight[0] -= 1
+        return made, dict(stand_runs=m.stats["stand_runs"] - before, road_runs=0, wall_s=0.0)
+
+    def progress(line):
+        log.append(("done", line.split(":")[1].strip()))
+
+    prob = _StubProblem(exp)
+    with pytest.MonkeyPatch.context() as mp, ThreadPoolExecutor(2) as pool:
+        mp.setattr(dg, "_run_in_worker", fake)
+        side = dg._calibrations(prob, exp, [], remaining, None, 2, progress, pool)
+        again = dg._calibrations(prob, exp, [], remaining, None, 2, lambda s: None, pool)
+    assert [t["added"] for t in side] == remaining
+    for a, b, c in zip(serial, side, again, strict=True):
+        assert a["values"] == b["values"] == c["values"] and a["evaluations"] == b["evaluations"]
+        np.testing.assert_array_equal(a["residual"], b["residual"])
+        np.testing.assert_array_equal(b["residual"], c["residual"])
+    starts = [e for e in log if e[0] == "start"]
+    assert len(starts) == prob.stats["stand_runs"] == serial_prob.stats["stand_runs"]
+    assert in_flight[1] == 2
+    held_done = log.index(("done", "interleaf_friction"))
+    assert sum(1 for e in log[:held_done] if e[0] == "start" and e[1] != 0.0) <= dg.design_points(3)
+    assert sum(1 for e in log[held_done:] if e[0] == "start" and e[1] != 0.0) > 0
