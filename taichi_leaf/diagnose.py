@@ -816,7 +816,8 @@ def features(t, d, F, frequency, t_end):
 
 # --- calibration -------------------------------------------------------------------------------------
 
-REFINE_ITERATIONS = 3    # regression Gauss-Newton iterations of the local refinement (``refine``)
+REFINE_ITERATIONS = 3    # regression Gauss-Newton iterations of the local refinement (``refine``), at most
+STEP_TOL = 0.1           # a Gauss-Newton step shorter than this many standard errors ends it (``step_is_small``)
 
 
 def _sse(r):
@@ -982,8 +983,9 @@ def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
     the points' residuals): each iteration runs 2 d + 1 points of a Sobol design in a box about the best point
     (half-widths ``half``, halved every iteration), fits the residual vector linearly in the parameters over
     them (numpy lstsq: the fit averages the forward model's roughness, which a finite-difference step would
-    follow) and takes the bounded linear least-squares step (scipy.optimize.lsq_linear). Returns (best point
-    evaluated, the last regression Jacobian)."""
+    follow) and takes the bounded linear least-squares step (scipy.optimize.lsq_linear), unless that step is
+    shorter than STEP_TOL standard errors (``step_is_small``): then the best point of the box ends it. Returns
+    (best point evaluated, the last regression Jacobian)."""
     d = len(x0)
     x, half = np.asarray(x0, float), np.asarray(half, float)
     J = None
@@ -995,12 +997,26 @@ def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
         coef = np.linalg.lstsq(A, R, rcond=None)[0]
         J = coef[1:].T
         step = lsq_linear(J, -coef[0], bounds=(lo - x, hi - x)).x
+        if step_is_small(J, step, R[0]):
+            return P[int(np.argmin([_sse(r) for r in R]))], J
         cand = np.clip(x + step, lo, hi)
         r_cand, = yield from res([cand])
         sse = [_sse(r) for r in (r_cand, *R)]
         x = [cand, *P][int(np.argmin(sse))]
         half = 0.5 * half
     return x, J
+
+
+def step_is_small(J, step, r):
+    """Whether the Gauss-Newton ``step`` is shorter than STEP_TOL standard errors of the parameters: its
+    Mahalanobis length in the covariance of ``intervals``, |J step|^2 / (s^2 n / n_eff) with s^2 = SSE / (n - k)
+    of the residual r at the point and n_eff its ``effective_samples`` (Bates & Watts 1981's relative offset,
+    with the effective sample count): a further step could not move the answer by a tenth of its interval."""
+    n, k = J.shape
+    length2 = float(np.sum((J @ step) ** 2))
+    if _sse(r) == 0.0:                 # an exact fit: no standard error to measure the step by
+        return length2 == 0.0
+    return length2 < STEP_TOL ** 2 * _sse(r) / max(n - k, 1) * n / effective_samples(r)[0]
 
 
 def intervals(fit, n_eff):

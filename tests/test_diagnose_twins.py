@@ -376,3 +376,38 @@ def test_calibrations_side_by_side_spread_their_runs_over_the_workers_and_give_t
     held_done = log.index(("done", "interleaf_friction"))
     assert sum(1 for e in log[:held_done] if e[0] == "start" and e[1] != 0.0) <= dg.design_points(3)
     assert sum(1 for e in log[held_done:] if e[0] == "start" and e[1] != 0.0) > 0
+
+
+def test_the_refinement_stops_when_its_step_is_below_a_tenth_of_a_standard_error():
+    """refine on a residual linear in two parameters plus fixed noise: the first iteration's regression is
+    exact, so its step lands on the least-squares optimum (numpy lstsq, to 1e-9 of the bounds); the second
+    iteration's step is then ~0 standard errors and ends the refinement before its Gauss-Newton point and the
+    third iteration: (2d + 2) + 1 + (2d + 1) points instead of (2d + 2) + 1 + 2 (2d + 2). A residual scaled 1e3 x from an optimum the
+    steps approach by halves (nonlinear) takes every iteration."""
+    rng = np.random.default_rng(3)
+    A, noise = rng.normal(size=(200, 2)), 0.01 * rng.normal(size=200)
+    x_true = np.array([0.3, 0.6])
+    calls = []
+
+    def res(points):
+        calls.extend(points)
+        return [A @ (p - x_true) + noise for p in points]
+        yield
+
+    lo, hi = np.zeros(2), np.ones(2)
+    x, J = dg._drive(dg.refine(res, np.array([0.5, 0.5]), lo, hi, np.full(2, 0.125)), None)
+    best = x_true + np.linalg.lstsq(A, -noise, rcond=None)[0]
+    np.testing.assert_allclose(x, best, atol=1e-9)
+    np.testing.assert_allclose(J, A, atol=1e-9)
+    assert len({tuple(p) for p in calls}) == 6 + 1 + 5
+    assert dg.step_is_small(J, np.zeros(2), noise) and not dg.step_is_small(J, best - x_true + 0.01, noise)
+
+    calls[:] = []
+    def cubic(points):
+        calls.extend(points)
+        return [np.append(A @ (p - x_true) ** 3, noise) for p in points]
+        yield
+
+    dg._drive(dg.refine(cubic, np.array([0.9, 0.1]), lo, hi, np.full(2, 0.125)), None)
+    assert len({tuple(p) for p in calls}) == 6 + 1 + 2 * 6
+
