@@ -882,14 +882,17 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
     ``_calibrations`` several side by side, their points spread over worker processes).
 
     A scrambled Sobol design over the bounds of the new effect's parameters (``design_points``, seed 0; those
-    of the effects taken before at ``start``, their optimum), the baseline and the points that ``start`` and
-    the optima ``also()`` give (``effects.start_values``: an effect that holds another, static/kinetic
-    friction, starts at the constant-mu optimum, taken before or of the same step, too: the design cannot find
-    the ridge mu_s = mu_k, and there gamma has no effect, so the design still spans all its parameters;
-    ``also()`` is None until that optimum is known, and the design is evaluated first), then ``refine`` from
-    the best of them (boxes of 1/8 of the bounds for the new parameters, about the design's spacing, 5 % for
-    the others). Returns dict(names, values {name: {param: value}}, residual, jac, keys, free, lo, hi, k,
-    evaluations)."""
+    of the effects taken before at ``start``, their optimum), the baseline and the point that ``start`` gives,
+    then ``refine`` from the best of them (boxes of 1/8 of the bounds for the new parameters, about the
+    design's spacing, 5 % for the others). An effect that holds another (static/kinetic friction holds
+    constant friction, ``effects.contains``) is compared at the end with the points that the held one's optima
+    ``also()`` give (``effects.start_values``: mu_s = mu_k = the constant mu, gamma as started; a run the held
+    calibration made), and takes such a point if it fits better: so it never fits worse than the effect it
+    holds. That point is a fallback, never a start: on the ridge mu_s = mu_k gamma does nothing, at gamma = 0
+    mu_k does nothing, so the Jacobian there is singular and a refinement from it stays on the ridge (the
+    static/kinetic twins came back as constant friction). ``also()`` is None until the held one is done.
+    Returns dict(names, values {name: {param: value}}, residual, jac (the refinement's), keys, free, lo, hi,
+    k, evaluations)."""
     keys = [(n, p) for n in names for p in fx.effect(n).params]
     lo = np.array([bounds[n][p.name][0] for n, p in keys])
     hi = np.array([bounds[n][p.name][1] for n, p in keys])
@@ -941,13 +944,13 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
             x = x_start[free].copy()
             x[new] = lo_f[new] + u * (hi_f[new] - lo_f[new])
             starts.append(x)
-    yield from res(starts)
+    sse = [_sse(r) for r in (yield from res(starts))]
+    x, J = yield from refine(res, starts[int(np.argmin(sse))], lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
     while (held := also()) is None:
         yield None
-    starts[2:2] = [point(o, x_start)[0][free] for o in held]
-    sse = [_sse(r) for r in (yield from res(starts))]
-    x0 = starts[int(np.argmin(sse))]
-    x, J = yield from refine(res, x0, lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
+    for xh in [point(o, x_start)[0][free] for o in held]:      # a fallback, never a start (see above)
+        if _sse((yield from res([xh]))[0]) < _sse(cache[_point_key(x)]):
+            x = xh
     return dict(fit, values=values(x), residual=cache[_point_key(x)], jac=J, evaluations=len(cache))
 
 
@@ -997,7 +1000,7 @@ def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
         coef = np.linalg.lstsq(A, R, rcond=None)[0]
         J = coef[1:].T
         step = lsq_linear(J, -coef[0], bounds=(lo - x, hi - x)).x
-        if step_is_small(J, step, R[0]):
+        if step_is_small(J, step, R[0], lo, hi):
             return P[int(np.argmin([_sse(r) for r in R]))], J
         cand = np.clip(x + step, lo, hi)
         r_cand, = yield from res([cand])
@@ -1007,25 +1010,28 @@ def refine(res, x0, lo, hi, half, iterations=REFINE_ITERATIONS):
     return x, J
 
 
-def step_is_small(J, step, r):
-    """Whether the Gauss-Newton ``step`` is shorter than STEP_TOL standard errors of the parameters: its
-    Mahalanobis length in the covariance of ``intervals``, |J step|^2 / (s^2 n / n_eff) with s^2 = SSE / (n - k)
-    of the residual r at the point and n_eff its ``effective_samples`` (Bates & Watts 1981's relative offset,
-    with the effective sample count): a further step could not move the answer by a tenth of its interval."""
+def step_is_small(J, step, r, lo, hi):
+    """Whether the Gauss-Newton ``step`` is shorter than STEP_TOL standard errors of the parameters, all of them
+    ``identified`` by J: its Mahalanobis length in the covariance of ``intervals``, |J step|^2 / (s^2 n / n_eff)
+    with s^2 = SSE / (n - k) of the residual r at the point and n_eff its ``effective_samples`` (Bates & Watts
+    1981's relative offset, with the effective sample count): a further step could not move the answer by a
+    tenth of its interval. Where J does not inform a parameter (static/kinetic friction started on the ridge
+    mu_s = mu_k, gamma = 0, where mu_k and gamma do nothing) a short step says nothing: False."""
     n, k = J.shape
     length2 = float(np.sum((J @ step) ** 2))
     if _sse(r) == 0.0:                 # an exact fit: no standard error to measure the step by
         return length2 == 0.0
-    return length2 < STEP_TOL ** 2 * _sse(r) / max(n - k, 1) * n / effective_samples(r)[0]
+    n_eff = effective_samples(r)[0]
+    if not identified(half_widths(J, r, n_eff), lo, hi).all():
+        return False
+    return length2 < STEP_TOL ** 2 * _sse(r) / max(n - k, 1) * n / n_eff
 
 
-def intervals(fit, n_eff):
-    """95 % intervals {param: (lo, hi)} of the free parameters from the Jacobian J of the scaled residual r:
+def half_widths(J, r, n_eff):
+    """Half-widths of the 95 % intervals of the parameters from the Jacobian J of the scaled residual r:
     covariance s^2 (J^T J)^-1 n / n_eff with s^2 = SSE / (n - k) (a correlated residual's samples are not
-    independent), t quantile with n_eff - k degrees of freedom (Seber & Wild 2003, 5.1), clipped to the bounds;
-    a parameter the record does not inform (its interval wider than half its bounds) is 'not identified'.
-    Fixed parameters: (v, v)."""
-    J, r = fit["jac"], fit["residual"]
+    independent), t quantile with n_eff - k degrees of freedom (Seber & Wild 2003, 5.1); inf for a parameter
+    along a direction without information."""
     n, k = J.shape
     half = np.full(k, np.inf)
     if k:
@@ -1040,7 +1046,20 @@ def intervals(fit, n_eff):
             var[np.abs(V[:, ~keep]).max(axis=1, initial=0.0) > 1e-3] = np.inf
             s2 = _sse(r) / max(n - k, 1) * n / n_eff
             half[ok] = stats.t.ppf(0.975, max(n_eff - k, 1.0)) * np.sqrt(s2 * var)
-    out, identified, j = {}, {}, 0
+    return half
+
+
+def identified(half, lo, hi):
+    """Whether each parameter is informed: its interval narrower than half its bounds."""
+    return 2 * np.asarray(half) < 0.5 * (np.asarray(hi) - np.asarray(lo))
+
+
+def intervals(fit, n_eff):
+    """95 % intervals {param: (lo, hi)} of the free parameters (``half_widths``), clipped to the bounds, and
+    whether each is ``identified`` (a parameter the record does not inform is 'not identified'). Fixed
+    parameters: (v, v)."""
+    half = half_widths(fit["jac"], fit["residual"], n_eff)
+    out, informed, j = {}, {}, 0
     for i, (name, p) in enumerate(fit["keys"]):
         v = fit["values"][name][p.name]
         lo, hi = fit["lo"][i], fit["hi"][i]
@@ -1048,10 +1067,10 @@ def intervals(fit, n_eff):
             h = half[j]
             j += 1
             out[p.name] = (float(max(lo, v - h)), float(min(hi, v + h)))
-            identified[p.name] = bool(2 * h < 0.5 * (hi - lo))
+            informed[p.name] = bool(identified(h, lo, hi))
         else:
-            out[p.name], identified[p.name] = (v, v), True
-    return out, identified
+            out[p.name], informed[p.name] = (v, v), True
+    return out, informed
 
 
 # --- noise floor -------------------------------------------------------------------------------------

@@ -325,9 +325,9 @@ def test_calibrations_side_by_side_spread_their_runs_over_the_workers_and_give_t
     """_calibrations with jobs = 2 (stub runs on two threads standing in for the worker processes): the trials
     equal the serial ones exactly (the same points, starts and order), every run is made once (the serial
     count), two runs are in flight at once and never more; static/kinetic friction (which holds constant
-    friction) runs only its start design (gamma != 0: design_points(3) runs) before the interleaf_friction
-    trial is done, its refinement after; a second step whose runs are all cached (the held one done at once,
-    its holder waiting for it) gives the same trials without a run."""
+    friction) ends after the interleaf_friction trial (it compares its fit with that optimum at the end) and
+    never fits worse; a second step whose runs are all cached (the held one done at once, its holder waiting
+    for it) gives the same trials without a run."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
@@ -373,16 +373,16 @@ def test_calibrations_side_by_side_spread_their_runs_over_the_workers_and_give_t
     starts = [e for e in log if e[0] == "start"]
     assert len(starts) == prob.stats["stand_runs"] == serial_prob.stats["stand_runs"]
     assert in_flight[1] == 2
-    held_done = log.index(("done", "interleaf_friction"))
-    assert sum(1 for e in log[:held_done] if e[0] == "start" and e[1] != 0.0) <= dg.design_points(3)
-    assert sum(1 for e in log[held_done:] if e[0] == "start" and e[1] != 0.0) > 0
+    assert log.index(("done", "interleaf_friction")) < log.index(("done", "static_kinetic_friction"))
+    assert dg._sse(side[0]["residual"]) <= dg._sse(side[2]["residual"])
 
 
 def test_the_refinement_stops_when_its_step_is_below_a_tenth_of_a_standard_error():
     """refine on a residual linear in two parameters plus fixed noise: the first iteration's regression is
     exact, so its step lands on the least-squares optimum (numpy lstsq, to 1e-9 of the bounds); the second
     iteration's step is then ~0 standard errors and ends the refinement before its Gauss-Newton point and the
-    third iteration: (2d + 2) + 1 + (2d + 1) points instead of (2d + 2) + 1 + 2 (2d + 2). A residual scaled 1e3 x from an optimum the
+    third iteration: (2d + 2) + 1 + (2d + 1) points instead of (2d + 2) + 1 + 2 (2d + 2); not where a
+    parameter is not identified. A residual scaled 1e3 x from an optimum the
     steps approach by halves (nonlinear) takes every iteration."""
     rng = np.random.default_rng(3)
     A, noise = rng.normal(size=(200, 2)), 0.01 * rng.normal(size=200)
@@ -400,7 +400,10 @@ def test_the_refinement_stops_when_its_step_is_below_a_tenth_of_a_standard_error
     np.testing.assert_allclose(x, best, atol=1e-9)
     np.testing.assert_allclose(J, A, atol=1e-9)
     assert len({tuple(p) for p in calls}) == 6 + 1 + 5
-    assert dg.step_is_small(J, np.zeros(2), noise) and not dg.step_is_small(J, best - x_true + 0.01, noise)
+    assert dg.step_is_small(J, np.zeros(2), noise, lo, hi)
+    assert not dg.step_is_small(J, best - x_true + 0.01, noise, lo, hi)
+    # a parameter the Jacobian does not inform (static/kinetic friction on its ridge): never converged
+    assert not dg.step_is_small(np.column_stack([A[:, 0], np.zeros(200)]), np.zeros(2), noise, lo, hi)
 
     calls[:] = []
     def cubic(points):
