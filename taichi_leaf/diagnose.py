@@ -1206,11 +1206,10 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     loops: the same trials either way to round-off; a worker's Taichi has one thread, this process's parallel
     reductions may add in another order). The runs come back into this process's models, where the residuals
     are taken; a run two candidates ask for is made once. Runs go out by the candidates' rank: a held one
-    (that another holds, ``effects.contains``) first, then its holders, then the others. A holder gets the held
-    one's optimum as one more start, so that it never fits worse: serially it is calibrated after it; side by
-    side its start design runs at once and its refinement when the held one is done. Every finished
-    candidate is reported (the forward runs it asked for and its wall time). Returns the trials in
-    ``remaining``'s order."""
+    (that another holds, ``effects.contains``) first, then its holders, then the others. A holder compares
+    its fit with the held one's optimum at the end (``calibration``): serially it is calibrated after it,
+    side by side it waits only for that comparison. Every finished candidate is reported (the forward runs
+    it asked for and its wall time). Returns the trials in ``remaining``'s order."""
     import heapq
     from concurrent.futures import FIRST_COMPLETED, wait
 
