@@ -948,8 +948,9 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
     x, J = yield from refine(res, starts[int(np.argmin(sse))], lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
     while (held := also()) is None:
         yield None
-    for xh in [point(o, x_start)[0][free] for o in held]:      # a fallback, never a start (see above)
-        if _sse((yield from res([xh]))[0]) < _sse(cache[_point_key(x)]):
+    fallbacks = [point(o, x_start)[0][free] for o in held]      # never a start (see above)
+    for xh, rh in zip(fallbacks, (yield from res(fallbacks))):
+        if _sse(rh) < _sse(cache[_point_key(x)]):
             x = xh
     return dict(fit, values=values(x), residual=cache[_point_key(x)], jac=J, evaluations=len(cache))
 
@@ -1017,14 +1018,18 @@ def step_is_small(J, step, r, lo, hi):
     1981's relative offset, with the effective sample count): a further step could not move the answer by a
     tenth of its interval. Where J does not inform a parameter (static/kinetic friction started on the ridge
     mu_s = mu_k, gamma = 0, where mu_k and gamma do nothing) a short step says nothing: False."""
-    n, k = J.shape
     length2 = float(np.sum((J @ step) ** 2))
     if _sse(r) == 0.0:                 # an exact fit: no standard error to measure the step by
         return length2 == 0.0
     n_eff = effective_samples(r)[0]
     if not identified(half_widths(J, r, n_eff), lo, hi).all():
         return False
-    return length2 < STEP_TOL ** 2 * _sse(r) / max(n - k, 1) * n / n_eff
+    return length2 < STEP_TOL ** 2 * _residual_variance(r, J.shape[1], n_eff)
+
+
+def _residual_variance(r, k, n_eff):
+    """s^2 n / n_eff with s^2 = SSE / (n - k): the variance the parameters' covariance scales with."""
+    return _sse(r) / max(len(r) - k, 1) * len(r) / n_eff
 
 
 def half_widths(J, r, n_eff):
@@ -1032,7 +1037,7 @@ def half_widths(J, r, n_eff):
     covariance s^2 (J^T J)^-1 n / n_eff with s^2 = SSE / (n - k) (a correlated residual's samples are not
     independent), t quantile with n_eff - k degrees of freedom (Seber & Wild 2003, 5.1); inf for a parameter
     along a direction without information."""
-    n, k = J.shape
+    k = J.shape[1]
     half = np.full(k, np.inf)
     if k:
         cols = np.sqrt((J * J).sum(axis=0))
@@ -1044,8 +1049,7 @@ def half_widths(J, r, n_eff):
             cov = (V[:, keep] / w[keep]) @ V[:, keep].T        # a direction without information: no bound
             var = np.diag(cov) / cols[ok] ** 2
             var[np.abs(V[:, ~keep]).max(axis=1, initial=0.0) > 1e-3] = np.inf
-            s2 = _sse(r) / max(n - k, 1) * n / n_eff
-            half[ok] = stats.t.ppf(0.975, max(n_eff - k, 1.0)) * np.sqrt(s2 * var)
+            half[ok] = stats.t.ppf(0.975, max(n_eff - k, 1.0)) * np.sqrt(_residual_variance(r, k, n_eff) * var)
     return half
 
 
