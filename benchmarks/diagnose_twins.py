@@ -58,11 +58,14 @@ def row(name, hidden, r, truth, wall):
     params = ", ".join(f"{k} = {v:.4g} [{r['intervals'][k][0]:.4g}, {r['intervals'][k][1]:.4g}]"
                        + ("" if r["identified"][k] else " (not identified)") for k, v in r["parameters"].items()) or "-"
     fl, fr = r["noise_floor"], r["forward_runs"]
+    own = r["misfit"].get("noise_only", r["misfit"])
     steps = " / ".join(f"{e['effect']} {e['gap_before']:.4f} -> {e['gap_after']:.4f}" for e in r["effects"]) or "-"
     ind = f"; cannot separate {' and '.join(r['indistinct']['effects'])}" if r["indistinct"] else ""
     return (f"| {name}: {h} | {r['effect']}{ind} | {params} | {r['gap_before']:.4f} / {r['gap_after']:.4f} / "
-            f"{fl['nrmse']:.4f} (true {truth['noise_nrmse']:.4f}); left {r['misfit']['ratio']:.2f} x"
-            f"{' significant' if r['misfit']['significant'] else ''} | {steps} | "
+            f"{fl['nrmse']:.4f} (true {truth['noise_nrmse']:.4f}); left {own['ratio']:.2f} x"
+            + (f", with the model's scatter {r['model_scatter']['nrmse']:.4f} {r['misfit']['ratio']:.2f} x"
+               if "noise_only" in r["misfit"] else "")
+            + f"{' significant' if r['misfit']['significant'] else ''} | {steps} | "
             + (f"{fr['road_runs']} road runs + {fr['static_loads']} static loads + " if r["kind"] == "road" else
                f"{fr['stand_runs']} + ") + f"{fr['preloads']} | {wall:.0f} s |")
 

@@ -81,6 +81,7 @@ EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", 
          "diagnose": DIAGNOSE_KEYS, **{t: ROAD_TABLES[t] for t in KIND_TABLES["road"]}}
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
 SIGNIFICANCE = 0.01      # a misfit above the noise floor is significant at this level (F test)
+SCATTER_REL = 1e-9       # share of a parameter's bounds by which ``model_scatter`` moves the fit: far below any interval
 METRIC = ("nrmse_force: RMS of the force residual / range of the measured force, over the window (pooled over "
           "the records, each by its own range)")
 ROAD_METRIC = ("nrms_road: RMS of the residual of the Wk-weighted seat and the band-limited (ISO 2631-1 Hh Hl, "
@@ -875,6 +876,36 @@ def gap(r):
     return float(np.sqrt(np.mean(r * r)))
 
 
+class _Space:
+    """A calibration's free parameters: vectors to effect values {name: {param: value}} and back, and their
+    residuals asked for in batches (``res``, a generator as ``calibration``: each point once)."""
+
+    def __init__(self, names, keys, lo, free):
+        self.names, self.keys, self.lo, self.free, self.cache = names, keys, lo, free, {}
+
+    def values(self, xf):
+        x = self.lo.copy()
+        x[self.free] = xf
+        out = {n: {} for n in self.names}
+        for (n, p), v in zip(self.keys, x):
+            out[n][p.name] = float(v)
+        return out
+
+    def vector(self, values):
+        return np.array([values[n][p.name] for n, p in self.keys])[self.free]
+
+    def res(self, points):
+        """The residuals of ``points`` (free parameters): the new ones asked for in one batch."""
+        new = {}
+        for xf in points:
+            if _point_key(xf) not in self.cache:
+                new.setdefault(_point_key(xf), xf)
+        if new:
+            got = yield [self.values(xf) for xf in new.values()]
+            self.cache.update(zip(new, got))
+        return [self.cache[_point_key(xf)] for xf in points]
+
+
 def calibration(base, names, bounds, start=None, also=lambda: []):
     """The calibration of the effects ``names`` (switched on together) within their bounds, as a generator:
     it yields lists of points (effects {name: {param: value}} over ``base``), is sent their residuals, and
@@ -910,42 +941,16 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
 
     start = start or {}
     x_start, known = point({n: start[n] for n in names if n in start}, b0)     # the effects' own optima
-    cache = {}
-
-    def values(xf):
-        x = lo.copy()
-        x[free] = xf
-        out = {n: {} for n in names}
-        for (n, p), v in zip(keys, x):
-            out[n][p.name] = float(v)
-        return out
-
-    def res(points):
-        """The residuals of ``points`` (free parameters): the new ones asked for in one batch."""
-        new = {}
-        for xf in points:
-            if _point_key(xf) not in cache:
-                new.setdefault(_point_key(xf), xf)
-        if new:
-            got = yield [values(xf) for xf in new.values()]
-            cache.update(zip(new, got))
-        return [cache[_point_key(xf)] for xf in points]
-
+    sp = _Space(list(names), keys, lo, free)
+    res, values, cache = sp.res, sp.values, sp.cache
     d = int(free.sum())
     fit = dict(names=list(names), keys=keys, free=free, lo=lo, hi=hi, k=d)
     if d == 0:
         r, = yield from res([np.empty(0)])
         return dict(fit, values=values(np.empty(0)), residual=r, jac=np.empty((len(r), 0)), evaluations=1)
     lo_f, hi_f, new = lo[free], hi[free], ~known[free]
-    starts = [b0[free], point(start, x_start)[0][free]]
-    if new.any():                  # the design spans the new parameters, those taken before at their optimum
-        sobol = qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum())))
-        for u in sobol:
-            x = x_start[free].copy()
-            x[new] = lo_f[new] + u * (hi_f[new] - lo_f[new])
-            starts.append(x)
-    sse = [_sse(r) for r in (yield from res(starts))]
-    x, J = yield from refine(res, starts[int(np.argmin(sse))], lo_f, hi_f, np.where(new, 0.125, 0.05) * (hi_f - lo_f))
+    x, J = yield from search(res, [b0[free], point(start, x_start)[0][free]], x_start[free], new, lo_f, hi_f,
+                             np.where(new, 0.125, 0.05) * (hi_f - lo_f))
     while (held := also()) is None:
         yield None
     fallbacks = [point(o, x_start)[0][free] for o in held]      # never a start (see above)
@@ -955,15 +960,111 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
     return dict(fit, values=values(x), residual=cache[_point_key(x)], jac=J, evaluations=len(cache))
 
 
+def profiled(fit, floor):
+    """A taken fit of an effect with a valley parameter (``effects.Effect.profile``: static/kinetic friction's
+    gamma, along which mu_s and mu_k trade off), continued as a generator like ``calibration``: the model's
+    own scatter at the fit (``scatter_from``: one run SCATTER_REL away); where the misfit is significant above
+    the floor with that scatter (the search stopped short in the valley), or the scatter outweighs the
+    likelihood ``band`` of a local interval (then the Jacobian's interval says nothing: the fit's misfit
+    changes less across it than a re-run's), the ``profile`` over ``profile_grid`` and a ``refine`` from its
+    best point, taken if it fits better. Returns the fit with scatter, profile (or None) and its evaluations."""
+    free, names = fit["free"], fit["names"]
+    sp = _Space(names, fit["keys"], fit["lo"], free)
+    lo_f, hi_f = fit["lo"][free], fit["hi"][free]
+    x = sp.vector(fit["values"])
+    sp.cache[_point_key(x)] = fit["residual"]
+    new = np.array([n == names[-1] for n, _ in fit["keys"]])[free]
+    half = np.where(new, 0.125, 0.05) * (hi_f - lo_f)
+    j = [i for i, (n, p) in enumerate(np.array(fit["keys"], dtype=object)[free])
+         if new[i] and fx.effect(n).profile == p.name]
+
+    def scatter_at(x):
+        r, rs = yield from sp.res([x, scatter_point(x, lo_f, hi_f)])
+        return scatter_from(r, rs)
+
+    r = fit["residual"]
+    n_eff = _n_eff(r, floor)
+    out = dict(fit, scatter=(yield from scatter_at(x)), profile=None)
+    if j and (misfit(r, n_eff, with_scatter(floor, out["scatter"]))["significant"]
+              or out["scatter"]["nrmse"] ** 2 > band(gap(r), n_eff)):
+        grid = profile_grid(lo_f[j[0]], hi_f[j[0]])
+        xs = yield from profile(sp.res, x, j[0], grid, new, lo_f, hi_f, half)
+        out["profile"] = dict(param=np.array(fit["keys"], dtype=object)[free][j[0]][1].name,
+                              grid=[float(g) for g in grid], points=[sp.values(xp) for xp in xs],
+                              gaps=[gap(sp.cache[_point_key(xp)]) for xp in xs])
+        x2, J2 = yield from refine(sp.res, xs[int(np.argmin([_sse(sp.cache[_point_key(xp)]) for xp in xs]))], lo_f,
+                                   hi_f, half)
+        if _sse(sp.cache[_point_key(x2)]) < _sse(r):
+            out.update(values=sp.values(x2), residual=sp.cache[_point_key(x2)], jac=J2,
+                       scatter=(yield from scatter_at(x2)))
+    out["evaluations"] = fit["evaluations"] + len(sp.cache) - 1
+    return out
+
+
+def search(res, starts, x_start, new, lo, hi, half):
+    """The global then local search of ``calibration`` (a generator as ``refine``): ``starts`` and a scrambled
+    Sobol design over the bounds of the ``new`` parameters (``design_points``, seed 0; the others at
+    ``x_start``), then ``refine`` from the best of them. Returns (x, J) as ``refine``."""
+    starts = list(starts)
+    if new.any():
+        for u in qmc.Sobol(int(new.sum()), scramble=True, seed=0).random(design_points(int(new.sum()))):
+            x = np.array(x_start, float)
+            x[new] = lo[new] + u * (hi[new] - lo[new])
+            starts.append(x)
+    sse = [_sse(r) for r in (yield from res(starts))]
+    return (yield from refine(res, starts[int(np.argmin(sse))], lo, hi, half))
+
+
+PROFILE_POINTS = 4       # values of a profiled parameter (``profile_grid``)
+
+
+def profile_grid(lo, hi, n=PROFILE_POINTS):
+    """Values of a profiled parameter: geometric over its bounds (from hi / 4^(n-1) where lo = 0): a decay
+    rate informs the response by its order of magnitude."""
+    return np.geomspace(lo, hi, n) if lo > 0 else hi * 4.0 ** -np.arange(n - 1, -1, -1)
+
+
+def profile(res, x, j, grid, new, lo, hi, half):
+    """The profile along parameter j of the free ones (a generator as ``refine``): at every value of ``grid``
+    the other parameters searched (``search``: from x, from the optimum at the neighbouring value done before
+    and a design over the new ones) with j held there, the values taken outwards from x's (so the search
+    follows the valley). Returns the optimum at each value of ``grid`` (full vectors)."""
+    keep = np.arange(len(x)) != j
+    out = {}
+    for k in sorted(range(len(grid)), key=lambda k: abs(math.log((grid[k] + 1e-300) / (x[j] + 1e-300)))):
+        g = grid[k]
+        def embed(y, g=g):
+            z = np.array(x, float)
+            z[keep], z[j] = y, g
+            return z
+
+        def sub(points, embed=embed):
+            return (yield from res([embed(y) for y in points]))
+
+        if keep.any():
+            near = [out[m][keep] for m in (k - 1, k + 1) if m in out]
+            y, _ = yield from search(sub, [x[keep]] + near, x[keep], new[keep], lo[keep], hi[keep], half[keep])
+        else:
+            y = np.empty(0)
+            yield from sub([y])
+        out[k] = embed(y)
+    return [out[k] for k in range(len(grid))]
+
+
 def _point_key(xf):
     return tuple(np.round(xf, 12))
 
 
-def calibrate(prob, names, bounds, start=None, also=()):
-    """``calibration`` driven in this process, its residuals from ``prob``."""
-    base = prob.exp.base
-    return _drive(calibration(base, names, bounds, start, lambda: list(also)),
-                  lambda points: [prob.residual(variant_of(base, p)) for p in points])
+def calibrate(prob, names, bounds, start=None, also=(), floor=None):
+    """``calibration`` driven in this process, its residuals from ``prob``; with a noise ``floor``, then
+    ``profiled`` (where the effect has a valley parameter)."""
+    def evaluate(points):
+        return [prob.residual(variant_of(prob.exp.base, p)) for p in points]
+
+    fit = _drive(calibration(prob.exp.base, names, bounds, start, lambda: list(also)), evaluate)
+    if floor is None or not fx.effect(names[-1]).profile:
+        return fit
+    return _drive(profiled(fit, floor), evaluate)
 
 
 def _drive(gen, evaluate):
@@ -1061,7 +1162,10 @@ def identified(half, lo, hi):
 def intervals(fit, n_eff):
     """95 % intervals {param: (lo, hi)} of the free parameters (``half_widths``), clipped to the bounds, and
     whether each is ``identified`` (a parameter the record does not inform is 'not identified'). Fixed
-    parameters: (v, v)."""
+    parameters: (v, v). A fit with a profile (``calibration``): the profiled parameter's interval reaches out
+    to the first values either side that fit worse than the answer (``consistent``), or to its bound, and
+    every other parameter's covers its optima at the profile's values in there (a profile-likelihood
+    interval on the profile's grid: along the valley the parameters trade off)."""
     half = half_widths(fit["jac"], fit["residual"], n_eff)
     out, informed, j = {}, {}, 0
     for i, (name, p) in enumerate(fit["keys"]):
@@ -1074,7 +1178,35 @@ def intervals(fit, n_eff):
             informed[p.name] = bool(identified(h, lo, hi))
         else:
             out[p.name], informed[p.name] = (v, v), True
+    prof = fit.get("profile")
+    if prof:          # the valley the profile found: the profiled parameter out to the values it rejects
+        ok = np.flatnonzero(consistent(prof["gaps"], gap(fit["residual"]), n_eff, fit.get("scatter")))
+        g, (i_p, _) = prof["grid"], next((i, p) for i, (n, p) in enumerate(fit["keys"]) if p.name == prof["param"])
+        if len(ok):
+            lo_p = g[ok[0] - 1] if ok[0] > 0 else fit["lo"][i_p]
+            hi_p = g[ok[-1] + 1] if ok[-1] + 1 < len(g) else fit["hi"][i_p]
+            for i, (name, p) in enumerate(fit["keys"]):      # the others as they trade off along it there
+                if fit["free"][i]:
+                    vals = [pt[name][p.name] for v, pt in zip(g, prof["points"]) if lo_p <= v <= hi_p]
+                    vals += [lo_p, hi_p] if i == i_p else []
+                    out[p.name] = (float(min([out[p.name][0]] + vals)), float(max([out[p.name][1]] + vals)))
+                    informed[p.name] = informed[p.name] and bool(identified(
+                        0.5 * (out[p.name][1] - out[p.name][0]), fit["lo"][i], fit["hi"][i]))
     return out, informed
+
+
+def band(best, n_eff):
+    """How much more gap^2 than the best fit's a point may leave inside a 95 % likelihood-ratio interval of one
+    parameter: best^2 (exp(chi2_1(0.95) / n_eff) - 1)."""
+    return best ** 2 * math.expm1(stats.chi2.ppf(0.95, 1) / n_eff)
+
+
+def consistent(gaps, best, n_eff, scatter=None):
+    """Which of ``gaps`` fit as well as the best fit's ``best``: gap^2 within its ``band``, plus the model's own
+    scatter^2, the misfit a re-run of the same parameters adds (stick-slip: a difference below it is no
+    evidence)."""
+    lim = best ** 2 + band(best, n_eff) + (scatter["nrmse"] ** 2 if scatter else 0.0)
+    return [g * g <= lim for g in gaps]
 
 
 # --- noise floor -------------------------------------------------------------------------------------
@@ -1129,6 +1261,49 @@ def misfit(r, n_eff, floor):
     ratio = gap(r) / floor["nrmse"]
     crit = math.sqrt(stats.f.ppf(1 - SIGNIFICANCE, n_eff, floor["dof_eff"]))
     return dict(gap=gap(r), ratio=ratio, significant=bool(ratio > crit), critical_ratio=crit)
+
+
+def model_scatter(prob, fit):
+    """The model's own irreproducibility at a fit, in the gap's units (``scatter_from``): its residual against
+    that of a run whose free parameters differ by SCATTER_REL of their bounds' span (``scatter_point``); the
+    fit's own if ``profiled`` measured it. None where the fit has no free parameter."""
+    if fit.get("scatter") or not np.any(fit["free"]):
+        return fit.get("scatter")
+    sp = _Space(fit["names"], fit["keys"], fit["lo"], fit["free"])
+    moved = scatter_point(sp.vector(fit["values"]), fit["lo"][fit["free"]], fit["hi"][fit["free"]])
+    return scatter_from(fit["residual"], prob.residual(variant_of(prob.exp.base, sp.values(moved))))
+
+
+def scatter_point(x, lo, hi):
+    """x moved by SCATTER_REL of the bounds' span, into the bounds."""
+    return np.where(x < hi, x + SCATTER_REL * (hi - lo), x - SCATTER_REL * (hi - lo))
+
+
+def scatter_from(r, r_moved):
+    """dict(nrmse, dof_eff, rel): the pooled RMS of the difference of two residuals whose parameters differ by
+    SCATTER_REL, with its effective samples. Static friction above kinetic makes stick-slip chaotic, so two
+    such runs part by as much as a record's noise (a model that is a smooth function of its parameters gives
+    ~1e-13). A record of the same system carries its own realisation of it, so a right model misses it by
+    floor^2 + scatter^2 (``with_scatter``; a twin record made by the model itself exactly so; a real record's
+    repeats hold part of its own scatter already: conservative there)."""
+    d = r - r_moved
+    return dict(nrmse=gap(d), dof_eff=max(effective_samples(d)[0], 1.0), rel=SCATTER_REL)
+
+
+def _n_eff(r, floor):
+    """Effective samples of a residual: with a noise floor from repeats, the noise's own correlation's (a
+    misfit's is larger), else the residual's (``effective_samples``)."""
+    if floor and floor["method"] == "repeats":
+        return len(r) * (1 - floor["rho"]) / (1 + floor["rho"])
+    return effective_samples(r)[0]
+
+
+def with_scatter(floor, scatter):
+    """The misfit a right model leaves: the noise floor and the model's scatter added in quadrature, their
+    effective degrees of freedom combined as Satterthwaite's (1946)."""
+    f2, d2 = floor["nrmse"] ** 2, scatter["nrmse"] ** 2
+    dof = (f2 + d2) ** 2 / (f2 ** 2 / floor["dof_eff"] + d2 ** 2 / scatter["dof_eff"]) if d2 > 0 else floor["dof_eff"]
+    return dict(floor, nrmse=math.sqrt(f2 + d2), dof_eff=dof, scatter=scatter["nrmse"])
 
 
 def start_transient(prob, r, n_eff, left):
@@ -1203,7 +1378,7 @@ def _store_runs(prob, runs):
         models[model_key_]._runs[run_key] = run
 
 
-def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
+def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool, profile_of=None, floor=None):
     """Every remaining candidate calibrated jointly with ``taken`` (``calibration``): in this process one after
     the other, or with jobs > 1 side by side, every forward run a task of ``pool``'s worker processes, at most
     ``jobs`` at a time, so that no worker idles while a candidate waits on one run (the runs are serial
@@ -1221,7 +1396,8 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
     base = exp.base
     sets = {name: _with(taken, name) for name in remaining}
     after = {n: fx.contains(n) for n in remaining if fx.contains(n) in remaining}   # candidate -> the one it holds
-    progress(f"diagnose: step {len(taken) + 1}: calibrating {', '.join(' + '.join(n) for n in sets.values())}"
+    progress(f"diagnose: step {len(taken) + 1}: {'profiling' if profile_of else 'calibrating'} "
+             f"{', '.join(' + '.join(n) for n in sets.values())}"
              + (f" on {jobs} processes" if jobs > 1 else "") + f" ... ({stats['stand_runs'] + stats['road_runs']} "
              f"forward runs, {stats['wall_s']:.0f} s so far)")
     trials = {}
@@ -1233,7 +1409,8 @@ def _calibrations(prob, exp, taken, remaining, start, jobs, progress, pool):
 
     held = [n for n in remaining if n in after.values()]
     order = held + list(after) + [n for n in remaining if n not in after and n not in held]
-    gens = {n: calibration(base, sets[n], exp.bounds, start, lambda n=n: also(n)) for n in order}
+    gens = {n: profiled(profile_of, floor) if profile_of else calibration(base, sets[n], exp.bounds, start,
+                                                                           lambda n=n: also(n)) for n in order}
     runs, t0 = dict.fromkeys(order, 0), dict.fromkeys(order, time.perf_counter())
 
     def finished(name, trial):
@@ -1342,11 +1519,23 @@ def _forward_selection(prob, exp, floor, progress, jobs, pool):
         if not step["taken"]:
             step["stop"] = f"no candidate beats the model by {exp.evidence:g} BIC"
             break
+        held = next((t for t in trials if t["added"] == fx.contains(best["added"])), None)
+        if floor and fx.effect(best["added"]).profile and (held is None or held["score"] - best["score"] > exp.evidence):
+            # a valley parameter, and the effect it holds would not do (else that one is the answer)
+            best = trials[0] = dict(_calibrations(prob, exp, taken, [best["added"]], None, jobs, progress, pool,
+                                                  profile_of=best, floor=floor)[0], score=best["score"])
+            best["score"] = bic(_sse(best["residual"]), prob.n, n_eff, best["k"])
         current, r_cur = best, best["residual"]
         remaining = [n for n in remaining if n not in (best["added"], fx.contains(best["added"]))]
         step["misfit"] = misfit(r_cur, n_eff, floor)
+        if step["misfit"]["significant"]:             # above the noise: is it the model's own scatter?
+            step["scatter"] = model_scatter(prob, best)
+            if step["scatter"] and step["scatter"]["nrmse"] > 0.0:
+                step["misfit"] = dict(misfit(r_cur, n_eff, with_scatter(floor, step["scatter"])),
+                                      noise_only=step["misfit"])
         if step["misfit"]["significant"] is False:
-            step["stop"] = "the misfit is within the noise floor"
+            step["stop"] = "the misfit is within the noise floor" + (" and the model's own scatter" if
+                                                                     "noise_only" in step["misfit"] else "")
             break
     return current, steps
 
@@ -1420,6 +1609,10 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
                                     closed=1 - gap(t["residual"]) / step["gap_before"],
                                     score_gain=step["score_before"] - t["score"]))
     left = misfit(r_fit, n_eff, floor)
+    scatter = (fit or {}).get("scatter") or ([s.get("scatter") for s in steps if s["taken"]] or [None])[-1]
+    if scatter and scatter["nrmse"] > 0.0:
+        left = dict(misfit(r_fit, n_eff, with_scatter(floor, scatter)), noise_only=left)
+    with_own = " with the model's own scatter" if "noise_only" in left else ""
     transient = start_transient(prob, r_fit, n_eff, left)
     # the record cannot separate the best two of the step that took the last effect
     decisive = [s for s in steps if s["taken"]]
@@ -1448,7 +1641,13 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         gap_holdout_after=gap_hold_after, metric=ROAD_METRIC if exp.kind == "road" else METRIC, noise_floor=floor,
         misfit=left,
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
-                 f"noise floor (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
+                 f"noise floor{with_own} (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
+        model_scatter=scatter, profile=_profile_report(fit, n_eff) if fit and fit.get("profile") else None,
+        scatter=(f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but "
+                 f"within the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their "
+                 f"bounds part by {scatter['nrmse']:.4f} (stick-slip is chaotic), so this is not a missing effect; "
+                 f"parameters that move the fit by less than that are not told apart by this record, whatever "
+                 f"their intervals say") if "noise_only" in left and not left["significant"] else None,
         indistinct=indistinct, start_transient=transient,
         transient=(f"the misfit falls along the calibration window (first quarter {transient['first_quarter']:.4f}, last "
                    f"{transient['last_quarter']:.4f}: {transient['ratio']:.1f} x, significant above "
@@ -1561,6 +1760,14 @@ def write_report(report, out, comparison):
     return out
 
 
+def _profile_report(fit, n_eff):
+    """The fit's profile (``calibration``) with which points fit as well as the answer (``consistent``)."""
+    prof = fit["profile"]
+    ok = consistent(prof["gaps"], gap(fit["residual"]), n_eff, fit.get("scatter"))
+    return dict(param=prof["param"], rows=[dict(value=g, gap=e, parameters=_flat(pt), consistent=bool(o))
+                                           for g, e, pt, o in zip(prof["grid"], prof["gaps"], prof["points"], ok)])
+
+
 def _params(values, intervals=None):
     return ", ".join(f"{k} = {v:.4g}" + (f" [{intervals[k][0]:.4g}, {intervals[k][1]:.4g}]" if intervals else "")
                      for k, v in values.items()) or "-"
@@ -1574,7 +1781,7 @@ def report_markdown(r, figures=()):
     lost = [k for k, v in r["identified"].items() if not v]
     if lost:
         lines += [f"Not identified by this record (interval wider than half the bounds): {', '.join(lost)}.", ""]
-    for key in ("missing", "transient"):
+    for key in ("missing", "scatter", "transient"):
         if r.get(key):
             lines += [f"**{r[key][0].upper() + r[key][1:]}.**", ""]
     ind = r["indistinct"]
@@ -1603,10 +1810,22 @@ def report_markdown(r, figures=()):
                "cycles": "cycle-to-cycle spread, an upper bound: it holds the response's non-periodic content",
                "spectrum": "the channels' content from {:g} to {:g} Hz, above the comfort band, as white noise "
                            "through the sensor low-pass; an upper bound".format(*fl.get("band_hz", (0, 0)))}
+        own = r.get("model_scatter") if "noise_only" in mf else None
+        left = (f"misfit left {mf['noise_only']['ratio']:.2f} x the floor; the model's own scatter at the fit "
+                f"{own['nrmse']:.4f} (runs whose parameters differ by {own['rel']:g} of their bounds), with it "
+                f"{mf['ratio']:.2f} x" if own else f"misfit left {mf['ratio']:.2f} x the floor")
         lines += [(f"Noise floor {fl['nrmse']:.4f} ({fl['method']}: " + how[fl["method"]]
-                   + f", {fl['dof']} degrees of freedom, {fl['dof_eff']:.0f} effective); misfit left "
-                   f"{mf['ratio']:.2f} x the floor ({'significant' if mf['significant'] else 'not significant'}, "
+                   + f", {fl['dof']} degrees of freedom, {fl['dof_eff']:.0f} effective); {left} "
+                   f"({'significant' if mf['significant'] else 'not significant'}, "
                    f"critical {mf['critical_ratio']:.2f} x at 1 %)."), ""]
+    if r.get("profile"):
+        pr = r["profile"]
+        lines += [f"Profile of {pr['param']} (the others calibrated at each value; 'as good': within the 95 % "
+                  f"likelihood band plus the model's own scatter, so in the interval):", "",
+                  f"| {pr['param']} | parameters | gap | as good as the answer |", "|---|---|---|---|"]
+        lines += [f"| {w['value']:.4g} | {_params(w['parameters'])} | {w['gap']:.4f} | {'yes' if w['consistent'] else 'no'} |"
+                  for w in pr["rows"]]
+        lines += [""]
     lines += [f"n = {r['n']}, n_eff = {r['n_eff']:.1f}; an effect must beat the model's BIC by {r['evidence']:g}.", ""]
     if r["effects"]:
         lines += ["| order | effect | gap before | gap after | closed | BIC gain |", "|---|---|---|---|---|---|"]

@@ -47,6 +47,7 @@ class Effect:
     kinds: tuple = ("stand", "road")    # record kinds whose model has it
     vehicle_field: str = None   # the Vehicle field it sets (its one parameter); default bounds x0.5 .. x2
     road_equivalent: str = None  # on road records the same force law as this effect: not a default candidate there
+    profile: str = None         # the parameter along whose valley the others trade off (``diagnose.calibration``)
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ EFFECTS = {e.name: e for e in (
     Effect("static_kinetic_friction", "eq. (2): mu = mu_k + (mu_s - mu_k) exp(-gamma v), mu_s != mu_k",
            (Param("mu_s", "-", 0.0, 1.0, 0.03, "static coefficient"),
             Param("mu_k", "-", 0.0, 1.0, 0.03, "kinetic coefficient"),
-            Param("gamma", "s/m", 0.0, 200.0, 10.0, "decay with the sliding speed"))),
+            Param("gamma", "s/m", 0.0, 200.0, 10.0, "decay with the sliding speed")), profile="gamma"),
     Effect("leaf_clearance", "gaps between the leaves: lower leaves' tips lowered, touching only when loaded",
            (Param("clearance", "m", 0.0, 0.005, 1e-4, "Spring.clearance"),), geometry=True),
     Effect("viscous_damping", "linear viscous dashpot in parallel with the spring, F = c v",

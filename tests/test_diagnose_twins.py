@@ -414,3 +414,102 @@ def test_the_refinement_stops_when_its_step_is_below_a_tenth_of_a_standard_error
     dg._drive(dg.refine(cubic, np.array([0.9, 0.1]), lo, hi, np.full(2, 0.125)), None)
     assert len({tuple(p) for p in calls}) == 6 + 1 + 2 * 6
 
+
+
+class _ScatterProblem:
+    """A residual smooth in the static/kinetic parameters plus, with sigma > 0, a 'chaotic' part: white noise
+    seeded by the parameters' bits, as stick-slip's runs part whatever the parameters' difference."""
+
+    def __init__(self, sigma, n=4000):
+        from taichi_leaf import effects as fx
+        from taichi_leaf.contact import Friction
+
+        self.exp = type("E", (), {"base": fx.Variant(Friction(0.2, 0.2, 0.0))})()
+        self.sigma, self.t, self.asked = sigma, np.linspace(0.0, 1.0, n), []
+
+    def residual(self, v):
+        f = v.friction
+        self.asked.append((f.mu_s, f.mu_k, f.gamma))
+        seed = abs(hash((f.mu_s, f.mu_k, f.gamma))) % 2 ** 32
+        smooth = (f.mu_s - 0.3) * np.sin(7 * self.t) + (f.mu_k - 0.1) * self.t + 1e-3 * (f.gamma - 30.0)
+        return smooth + self.sigma * np.random.default_rng(seed).standard_normal(len(self.t))
+
+
+def _scatter_fit(prob, values, lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 200.0)):
+    from taichi_leaf import effects as fx
+
+    keys = [("static_kinetic_friction", p) for p in fx.effect("static_kinetic_friction").params]
+    v = {"static_kinetic_friction": dict(zip(("mu_s", "mu_k", "gamma"), values))}
+    return dict(names=["static_kinetic_friction"], keys=keys, free=np.array(lo) < np.array(hi), lo=np.array(lo),
+                hi=np.array(hi), values=v,
+                residual=prob.residual(dg.variant_of(prob.exp.base, v)))
+
+
+def test_model_scatter_measures_a_chaotic_models_own_spread_and_is_nil_for_a_smooth_one():
+    """model_scatter: two realisations of white noise sigma differ by sqrt(2) sigma RMS (4,000 samples: the
+    estimate's sampling error ~1.1 %, tolerance 10 %); a smooth residual moves by ~1e-9 of the bounds (< 1e-8);
+    a parameter on its upper bound steps inwards; a fit without free parameters has none. with_scatter adds
+    floor and scatter in quadrature, degrees of freedom by Satterthwaite; a misfit 1.3 x a floor is
+    significant alone and not with a scatter as large as the floor."""
+    chaotic = _ScatterProblem(0.002)
+    sc = dg.model_scatter(chaotic, _scatter_fit(chaotic, (0.3, 0.1, 200.0)))
+    assert abs(sc["nrmse"] / (math.sqrt(2) * 0.002) - 1) < 0.10
+    assert sc["dof_eff"] > 0.8 * 4000 and sc["rel"] == dg.SCATTER_REL
+    assert all(0.0 <= ms <= 1.0 and 0.0 <= mk <= 1.0 and 0.0 <= g <= 200.0 for ms, mk, g in chaotic.asked)
+    assert chaotic.asked[-1][2] < 200.0 and chaotic.asked[-1][0] > 0.3
+    smooth = _ScatterProblem(0.0)
+    assert dg.model_scatter(smooth, _scatter_fit(smooth, (0.3, 0.1, 30.0)))["nrmse"] < 1e-8
+    assert dg.model_scatter(smooth, _scatter_fit(smooth, (0.3, 0.1, 30.0), hi=(0.0, 0.0, 0.0))) is None
+
+    floor = dict(nrmse=0.002, dof_eff=100.0, method="repeats")
+    both = dg.with_scatter(floor, dict(nrmse=0.002, dof_eff=50.0))
+    assert both["nrmse"] == pytest.approx(0.002 * math.sqrt(2), rel=1e-12)
+    assert both["dof_eff"] == pytest.approx((2 * 0.002 ** 2) ** 2 / (0.002 ** 4 / 100 + 0.002 ** 4 / 50), rel=1e-12)
+    assert dg.with_scatter(floor, dict(nrmse=0.0, dof_eff=50.0))["dof_eff"] == 100.0
+    r = np.full(400, 1.3 * 0.002)
+    assert dg.misfit(r, 400.0, floor)["significant"] and not dg.misfit(r, 400.0, both)["significant"]
+
+
+class _ValleyProblem(_ScatterProblem):
+    """A smooth residual whose gamma term is flat except in a narrow well at gamma = 12.5 (a start design
+    misses it), plus fixed white noise sigma (the same at every point: no scatter)."""
+
+    def residual(self, v):
+        f = v.friction
+        self.asked.append((f.mu_s, f.mu_k, f.gamma))
+        well = 0.05 * (1 - math.exp(-((f.gamma - 12.5) / 4.0) ** 2))
+        return (well * np.sin(3 * self.t) + (f.mu_s - 0.3) * np.cos(5 * self.t) + 0.5 * (f.mu_k - 0.1) * self.t
+                + self.sigma * np.random.default_rng(0).standard_normal(len(self.t)))
+
+
+def test_a_fit_left_above_the_floor_profiles_its_valley_parameter_and_finds_the_well():
+    """calibration with a noise floor: the design and refinement stop on the flat part (misfit ~25 x the floor,
+    checked without a floor), the scatter is nil (a smooth model), so gamma is profiled over 3.125, 12.5, 50,
+    200 s/m with mu_s, mu_k searched at each: the well's value fits to the noise and the refinement from it ends
+    at the optimum (mu to 1e-3, gamma to 0.5 s/m); gamma's interval reaches out to the profile's neighbours it
+    rejects, and mu_s's covers its optima at the profile's values in there (the flat part's term biases them).
+    Where the first fit is within the floor, one run more measures the scatter (gamma is a valley parameter):
+    nil, so no profile."""
+    sigma = 0.001
+    bounds = {"static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)}}
+    floor = dict(nrmse=sigma, dof=4000, dof_eff=4000.0, method="repeats", rho=0.0)
+    plain = dg.calibrate(_ValleyProblem(sigma), ["static_kinetic_friction"], bounds)
+    assert dg.gap(plain["residual"]) > 10 * sigma and "profile" not in plain
+    prob = _ValleyProblem(sigma)
+    fit = dg.calibrate(prob, ["static_kinetic_friction"], bounds, floor=floor)     # calibration, then profiled
+    v = fit["values"]["static_kinetic_friction"]
+    assert abs(v["mu_s"] - 0.3) < 1e-3 and abs(v["mu_k"] - 0.1) < 1e-3 and abs(v["gamma"] - 12.5) < 0.5
+    assert fit["scatter"]["nrmse"] < 1e-8 and dg.gap(fit["residual"]) < 1.01 * sigma
+    prof = fit["profile"]
+    assert prof["param"] == "gamma" and prof["grid"] == [3.125, 12.5, 50.0, 200.0]
+    assert int(np.argmin(prof["gaps"])) == 1 and prof["gaps"][1] < 1.01 * sigma
+    ints, ident = dg.intervals(fit, 4000.0)
+    assert ints["gamma"] == (3.125, 50.0) and ident["gamma"]
+    along = [pt["static_kinetic_friction"]["mu_s"] for pt in prof["points"][:3]]    # gamma 3.125 to 50
+    assert ints["mu_s"][0] == pytest.approx(min(along + [ints["mu_s"][0]])) and ints["mu_s"][0] < 0.3
+    assert ints["mu_s"][1] == pytest.approx(max(along)) and ints["mu_s"][1] > 0.3
+
+    exact = _ValleyProblem(sigma)       # a floor the first fit meets: one run for the scatter, nil: no profile
+    fit = dg.calibrate(exact, ["static_kinetic_friction"], bounds, floor=dict(floor, nrmse=0.05))
+    assert fit["scatter"]["nrmse"] < 1e-8 and fit["profile"] is None
+    assert len(exact.asked) == plain["evaluations"] + 1 == fit["evaluations"]
