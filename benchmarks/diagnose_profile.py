@@ -1,0 +1,62 @@
+"""The static/kinetic twin's valley, measured: a twin record of hidden static/kinetic friction made with the
+given stand runs (two repeats, noise 0.2 %, seed 21, as benchmarks/diagnose_twins.py), then the gap at the
+truth, at the truth with mu_s moved by 1e-9, 2e-9, 3e-9 (the model's own scatter: stick-slip is chaotic), and
+the profile along gamma (mu_s and mu_k calibrated at each value, ``diagnose.calibrate`` with gamma pinned).
+README "Diagnosis": the valley table and the experiments tried for the static/kinetic check.
+
+    PYTHONPATH=. python benchmarks/diagnose_profile.py                         # the twin's 1 mm and 0.3 mm at 40 Hz
+    PYTHONPATH=. python benchmarks/diagnose_profile.py --runs 3:40 1:40        # amplitude mm:frequency Hz ...
+    PYTHONPATH=. python benchmarks/diagnose_profile.py --gammas 10 30 90 --hidden 0.32 0.12 30
+"""
+
+import argparse
+import copy
+import sys
+import tempfile
+from pathlib import Path
+
+import taichi_leaf
+from taichi_leaf import diagnose as dg
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import diagnose_twins as tw  # noqa: E402  (the twins' run file)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", nargs="+", default=["1:40", "0.3:40"], help="stand runs, amplitude mm:frequency Hz "
+                    "(offset = amplitude)")
+    ap.add_argument("--hidden", nargs=3, type=float, default=[0.32, 0.12, 30.0], metavar=("MU_S", "MU_K", "GAMMA"))
+    ap.add_argument("--gammas", nargs="+", type=float, default=[5, 10, 20, 40, 80, 160])
+    args = ap.parse_args()
+    taichi_leaf.init(arch="cpu")
+    runs = []
+    for r in args.runs:
+        a, f = (float(v) for v in r.split(":"))
+        runs.append(dict(amplitude=a * 1e-3, frequency=f, offset=a * 1e-3))
+    truth = dict(zip(("mu_s", "mu_k", "gamma"), args.hidden))
+    root, models = Path(tempfile.mkdtemp(prefix="profile_")), dg.Models()
+    folder, _ = dg.synthesize(tw.run_file(root, ["static_kinetic_friction"]), root / "data",
+                              {"static_kinetic_friction": truth}, noise=0.002, seed=21, models=models, runs=runs,
+                              repeats=2)
+    exp = dg.load_experiment(folder)
+    prob = dg.problem(exp, models)
+
+    def gap(**v):
+        return dg.gap(prob.residual(dg.variant_of(exp.base, {"static_kinetic_friction": dict(truth, **v)})))
+
+    print(f"runs {args.runs}; hidden {truth}; noise floor {dg.noise_floor(prob)['nrmse']:.5f}")
+    print(f"gap at the truth {gap():.5f}; mu_s + 1e-9, 2e-9, 3e-9: "
+          + ", ".join(f"{gap(mu_s=truth['mu_s'] + e):.5f}" for e in (1e-9, 2e-9, 3e-9)))
+    print("| gamma (s/m) | mu_s | mu_k | gap | points |\n|---|---|---|---|---|")
+    for g in args.gammas:
+        b = copy.deepcopy(exp.bounds)
+        b["static_kinetic_friction"]["gamma"] = (g, g)
+        fit = dg.calibrate(prob, ["static_kinetic_friction"], b)
+        v = fit["values"]["static_kinetic_friction"]
+        print(f"| {g:g} | {v['mu_s']:.4f} | {v['mu_k']:.4f} | {dg.gap(fit['residual']):.5f} | {fit['evaluations']} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
