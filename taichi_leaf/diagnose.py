@@ -1646,8 +1646,9 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         scatter=(f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but "
                  f"within the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their "
                  f"bounds part by {scatter['nrmse']:.4f} (stick-slip is chaotic), so this is not a missing effect; "
-                 f"parameters that move the fit by less than that are not told apart by this record, whatever "
-                 f"their intervals say") if "noise_only" in left and not left["significant"] else None,
+                 + ("the intervals come from the profile below" if fit.get("profile") else
+                    "parameters that move the fit by less than that are not told apart by this record, whatever "
+                    "their intervals say")) if "noise_only" in left and not left["significant"] else None,
         indistinct=indistinct, start_transient=transient,
         transient=(f"the misfit falls along the calibration window (first quarter {transient['first_quarter']:.4f}, last "
                    f"{transient['last_quarter']:.4f}: {transient['ratio']:.1f} x, significant above "
@@ -1821,7 +1822,8 @@ def report_markdown(r, figures=()):
     if r.get("profile"):
         pr = r["profile"]
         lines += [f"Profile of {pr['param']} (the others calibrated at each value; 'as good': within the 95 % "
-                  f"likelihood band plus the model's own scatter, so in the interval):", "",
+                  f"likelihood band plus the model's own scatter; {pr['param']}'s interval reaches the first values "
+                  f"either side that are not, the others' covers their values in there):", "",
                   f"| {pr['param']} | parameters | gap | as good as the answer |", "|---|---|---|---|"]
         lines += [f"| {w['value']:.4g} | {_params(w['parameters'])} | {w['gap']:.4f} | {'yes' if w['consistent'] else 'no'} |"
                   for w in pr["rows"]]
