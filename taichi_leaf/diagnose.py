@@ -1162,7 +1162,7 @@ def identified(half, lo, hi):
 def intervals(fit, n_eff):
     """95 % intervals {param: (lo, hi)} of the free parameters (``half_widths``), clipped to the bounds, and
     whether each is ``identified`` (a parameter the record does not inform is 'not identified'). Fixed
-    parameters: (v, v). A fit with a profile (``calibration``): the profiled parameter's interval reaches out
+    parameters: (v, v). A fit with a profile (``profiled``): the profiled parameter's interval reaches out
     to the first values either side that fit worse than the answer (``consistent``), or to its bound, and
     every other parameter's covers its optima at the profile's values in there (a profile-likelihood
     interval on the profile's grid: along the valley the parameters trade off)."""
@@ -1303,7 +1303,7 @@ def with_scatter(floor, scatter):
     effective degrees of freedom combined as Satterthwaite's (1946)."""
     f2, d2 = floor["nrmse"] ** 2, scatter["nrmse"] ** 2
     dof = (f2 + d2) ** 2 / (f2 ** 2 / floor["dof_eff"] + d2 ** 2 / scatter["dof_eff"]) if d2 > 0 else floor["dof_eff"]
-    return dict(floor, nrmse=math.sqrt(f2 + d2), dof_eff=dof, scatter=scatter["nrmse"])
+    return dict(floor, nrmse=math.sqrt(f2 + d2), dof_eff=dof)
 
 
 def start_transient(prob, r, n_eff, left):
@@ -1762,7 +1762,7 @@ def write_report(report, out, comparison):
 
 
 def _profile_report(fit, n_eff):
-    """The fit's profile (``calibration``) with which points fit as well as the answer (``consistent``)."""
+    """The fit's profile (``profiled``) with which points fit as well as the answer (``consistent``)."""
     prof = fit["profile"]
     ok = consistent(prof["gaps"], gap(fit["residual"]), n_eff, fit.get("scatter"))
     return dict(param=prof["param"], rows=[dict(value=g, gap=e, parameters=_flat(pt), consistent=bool(o))
