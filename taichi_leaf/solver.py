@@ -930,10 +930,12 @@ def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
     denominator as in fibre_one_minus_qh). With beta = 0 this is a = r / m."""
     q = beta / n
     g, den = 0.0, 0.0
+    inv = ti.Vector.zero(ti.f64, fw)     # 1 / (m + beta): one division a node, not three (~10x a product each)
     for a in ti.static(range(fw)):
         if free[a]:
-            g += r[a] / (m[a] + beta)
-            den += m[a] / (m[a] + beta)
+            inv[a] = 1.0 / (m[a] + beta)
+            g += r[a] * inv[a]
+            den += m[a] * inv[a]
         else:
             den += 1.0
     den -= fw - n        # padding slots are neither free nor nodes
@@ -941,7 +943,7 @@ def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
     acc = ti.Vector.zero(ti.f64, fw)
     for a in ti.static(range(fw)):
         if free[a]:
-            acc[a] = (r[a] + q * (s_f + s_c)) / (m[a] + beta)
+            acc[a] = (r[a] + q * (s_f + s_c)) * inv[a]
     return acc
 
 
@@ -994,6 +996,8 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                     st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
+    # step constants (hoisted out of the fibre loop by the compiler): products, not divisions, per node
+    idt, c_v, c_a = 1.0 / dt, (1.0 - h) / (1.0 + h), dt / (1.0 + h)
     W = ti.Matrix.zero(ti.f64, fw, 3)        # per node: external, prescribed-motion and damping work
     for c in ti.static(range(3)):
         beta = par[c]
@@ -1018,13 +1022,13 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                     s_c += st.rb[b][2] / st.rb_par[b][4]
                 else:
                     vn[a] = prescribed_velocity(st, i, c, t, dt)
-                    s_c += (vn[a] - vo[a]) / dt
+                    s_c += (vn[a] - vo[a]) * idt
         acc = fibre_solve(rc, m, beta, free, n, s_c, fw)
         s_all = 0.0
         for a in ti.static(range(fw)):
             if free[a]:
-                vn[a] = ((1.0 - h) * vo[a] + dt * acc[a]) / (1.0 + h)
-            s_all += (vn[a] - vo[a]) / dt
+                vn[a] = c_v * vo[a] + c_a * acc[a]
+            s_all += (vn[a] - vo[a]) * idt
         qd, qs = 0.0, 0.0
         for a in ti.static(range(fw)):
             i = ids[a]
@@ -1033,7 +1037,7 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                 W[a, 0] += fx[a, c] * vbar * dt
                 if kind[a] == 1 or kind[a] == 2:   # work of the reaction that enforces the prescribed motion
                     # (a link's reaction is internal to the node + body system: the body's balance holds it)
-                    react = (m[a] + beta) * (vn[a] - vo[a]) / dt - q * s_all - rc[a]
+                    react = (m[a] + beta) * (vn[a] - vo[a]) * idt - q * s_all - rc[a]
                     W[a, 1] += (react + alpha * m[a] * vbar) * vbar * dt
                     W[a, 2] += alpha * m[a] * vbar * vbar * dt
                 else:
