@@ -994,6 +994,16 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                 for c in ti.static(range(3)):
                     st.trace[acc, 1 + 6 * g + c] -= r[a, c]
                     st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
+    # the nodes' velocities and bc kinds are read at once and the new velocities written at the end: an
+    # access after a store reloads the array's address (the compiler cannot rule out aliasing)
+    Vo, Vn = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    K = ti.Matrix.zero(ti.i32, fw, 3)
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            vi, ki = st.v[i], st.bc_kind[i]
+            for c in ti.static(range(3)):
+                Vo[a, c], K[a, c] = vi[c], ki[c]
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
     # step constants (hoisted out of the fibre loop by the compiler): products, not divisions, per node
@@ -1011,9 +1021,9 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
         for a in ti.static(range(fw)):
             i = ids[a]
             if i >= 0:
-                vo[a] = st.v[i][c]
+                vo[a] = Vo[a, c]
                 rc[a] = r[a, c]
-                kind[a] = st.bc_kind[i][c]
+                kind[a] = K[a, c]
                 if kind[a] == 0:
                     free[a] = 1
                 elif kind[a] == 3:     # the body's undamped acceleration (bodies_step solved with it)
@@ -1043,12 +1053,14 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                 else:
                     qd += (m[a] + beta) * vbar * vbar
                     qs += vbar
-                st.v[i][c] = vn[a]
-                st.x[i][c] += dt * vn[a]
+                Vn[a, c] = vn[a]
         W[0, 2] += alpha * (qd - q * qs * qs) * dt
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
+            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.v[i] = vi
+            st.x[i] += dt * vi
             st.w_node[i] += ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
 
 
