@@ -260,15 +260,19 @@ def element_kinematics(st: ti.template(), e):
 def element_force(st: ti.template(), e, scatter: ti.template()):
     """Internal nodal forces of element e: added to st.f (scatter) or written to st.fe[e, a]; returns det F.
 
-    f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q.
+    f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q. Qg / 8 is taken
+    once (exact: a power of two), so the h_a = +-1 terms are sums, not products.
     """
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    Qg = Rc @ Ql
-    P = st.vol[e] * (F @ S) - 0.125 * (Qg @ st.hc[e])
+    Qg8 = Rc @ (0.125 * Ql)
+    P = st.vol[e] * (F @ S) - Qg8 @ st.hc[e]
     for a in ti.static(range(8)):
         fa = P @ st.bgrad[e, a]
         for k in ti.static(range(4)):
-            fa += (0.125 * _H[a][k]) * Qg[:, k]
+            if ti.static(_H[a][k] > 0):
+                fa += Qg8[:, k]
+            else:
+                fa -= Qg8[:, k]
         if ti.static(scatter):
             st.f[st.conn[e, a]] += fa
         else:
