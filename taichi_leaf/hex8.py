@@ -241,9 +241,10 @@ def element_kinematics(st: ti.template(), e):
     """
     F = ti.Matrix.zero(ti.f64, 3, 3)
     xh = ti.Matrix.zero(ti.f64, 3, 4)
+    nodes, b = st.conn[e], st.bgrad[e]
     for a in ti.static(range(8)):
-        xa = st.x[st.conn[e, a]]
-        F += xa.outer_product(st.bgrad[e, a])
+        xa = st.x[nodes[a]]
+        F += xa.outer_product(ti.Vector([b[a, 0], b[a, 1], b[a, 2]]))
         for k in ti.static(range(4)):
             xh[:, k] += _H[a][k] * xa
     lam, mu = st.lam_mu[e][0], st.lam_mu[e][1]
@@ -266,15 +267,16 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
     Qg8 = Rc @ (0.125 * Ql)
     P = st.vol[e] * (F @ S) - Qg8 @ st.hc[e]
+    nodes, b = st.conn[e], st.bgrad[e]
     for a in ti.static(range(8)):
-        fa = P @ st.bgrad[e, a]
+        fa = P @ ti.Vector([b[a, 0], b[a, 1], b[a, 2]])
         for k in ti.static(range(4)):
             if ti.static(_H[a][k] > 0):
                 fa += Qg8[:, k]
             else:
                 fa -= Qg8[:, k]
         if ti.static(scatter):
-            st.f[st.conn[e, a]] += fa
+            st.f[nodes[a]] += fa
         else:
             st.fe[e, a] = fa
     return F.determinant()

@@ -108,7 +108,9 @@ class StatePack:
 
     vec3, ivec3 = ti.types.vector(3, ti.f64), ti.types.vector(3, ti.i32)
     members = dict(
-        conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
+        # per element one vector / matrix (not 2-D arrays): its entries lie at fixed offsets from one address
+        conn=(ti.types.vector(8, ti.i32), 1), bgrad=(ti.types.matrix(8, 3, ti.f64), 1),
+        hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
         # w_el: strain energy of the constant part, hourglass energy, running peak of the surface von Mises
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
