@@ -108,7 +108,9 @@ class StatePack:
 
     vec3, ivec3 = ti.types.vector(3, ti.f64), ti.types.vector(3, ti.i32)
     members = dict(
-        conn=(ti.i32, 2), bgrad=(vec3, 2), hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
+        # per element one vector / matrix (not 2-D arrays): its entries lie at fixed offsets from one address
+        conn=(ti.types.vector(8, ti.i32), 1), bgrad=(ti.types.matrix(8, 3, ti.f64), 1),
+        hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
         # w_el: strain energy of the constant part, hourglass energy, running peak of the surface von Mises
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
@@ -930,10 +932,12 @@ def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
     denominator as in fibre_one_minus_qh). With beta = 0 this is a = r / m."""
     q = beta / n
     g, den = 0.0, 0.0
+    inv = ti.Vector.zero(ti.f64, fw)     # 1 / (m + beta): one division a node, not three (~10x a product each)
     for a in ti.static(range(fw)):
         if free[a]:
-            g += r[a] / (m[a] + beta)
-            den += m[a] / (m[a] + beta)
+            inv[a] = 1.0 / (m[a] + beta)
+            g += r[a] * inv[a]
+            den += m[a] * inv[a]
         else:
             den += 1.0
     den -= fw - n        # padding slots are neither free nor nodes
@@ -941,7 +945,7 @@ def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
     acc = ti.Vector.zero(ti.f64, fw)
     for a in ti.static(range(fw)):
         if free[a]:
-            acc[a] = (r[a] + q * (s_f + s_c)) / (m[a] + beta)
+            acc[a] = (r[a] + q * (s_f + s_c)) * inv[a]
     return acc
 
 
@@ -992,8 +996,20 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                 for c in ti.static(range(3)):
                     st.trace[acc, 1 + 6 * g + c] -= r[a, c]
                     st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
+    # the nodes' velocities and bc kinds are read at once and the new velocities written at the end: an
+    # access after a store reloads the array's address (the compiler cannot rule out aliasing)
+    Vo, Vn = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    K = ti.Matrix.zero(ti.i32, fw, 3)
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            vi, ki = st.v[i], st.bc_kind[i]
+            for c in ti.static(range(3)):
+                Vo[a, c], K[a, c] = vi[c], ki[c]
     par = st.fib_par[f]
     h = 0.5 * alpha * dt
+    # step constants (hoisted out of the fibre loop by the compiler): products, not divisions, per node
+    idt, c_v, c_a = 1.0 / dt, (1.0 - h) / (1.0 + h), dt / (1.0 + h)
     W = ti.Matrix.zero(ti.f64, fw, 3)        # per node: external, prescribed-motion and damping work
     for c in ti.static(range(3)):
         beta = par[c]
@@ -1007,9 +1023,9 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
         for a in ti.static(range(fw)):
             i = ids[a]
             if i >= 0:
-                vo[a] = st.v[i][c]
+                vo[a] = Vo[a, c]
                 rc[a] = r[a, c]
-                kind[a] = st.bc_kind[i][c]
+                kind[a] = K[a, c]
                 if kind[a] == 0:
                     free[a] = 1
                 elif kind[a] == 3:     # the body's undamped acceleration (bodies_step solved with it)
@@ -1018,13 +1034,13 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                     s_c += st.rb[b][2] / st.rb_par[b][4]
                 else:
                     vn[a] = prescribed_velocity(st, i, c, t, dt)
-                    s_c += (vn[a] - vo[a]) / dt
+                    s_c += (vn[a] - vo[a]) * idt
         acc = fibre_solve(rc, m, beta, free, n, s_c, fw)
         s_all = 0.0
         for a in ti.static(range(fw)):
             if free[a]:
-                vn[a] = ((1.0 - h) * vo[a] + dt * acc[a]) / (1.0 + h)
-            s_all += (vn[a] - vo[a]) / dt
+                vn[a] = c_v * vo[a] + c_a * acc[a]
+            s_all += (vn[a] - vo[a]) * idt
         qd, qs = 0.0, 0.0
         for a in ti.static(range(fw)):
             i = ids[a]
@@ -1033,18 +1049,20 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
                 W[a, 0] += fx[a, c] * vbar * dt
                 if kind[a] == 1 or kind[a] == 2:   # work of the reaction that enforces the prescribed motion
                     # (a link's reaction is internal to the node + body system: the body's balance holds it)
-                    react = (m[a] + beta) * (vn[a] - vo[a]) / dt - q * s_all - rc[a]
+                    react = (m[a] + beta) * (vn[a] - vo[a]) * idt - q * s_all - rc[a]
                     W[a, 1] += (react + alpha * m[a] * vbar) * vbar * dt
                     W[a, 2] += alpha * m[a] * vbar * vbar * dt
                 else:
                     qd += (m[a] + beta) * vbar * vbar
                     qs += vbar
-                st.v[i][c] = vn[a]
-                st.x[i][c] += dt * vn[a]
+                Vn[a, c] = vn[a]
         W[0, 2] += alpha * (qd - q * qs * qs) * dt
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
+            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.v[i] = vi
+            st.x[i] += dt * vi
             st.w_node[i] += ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
 
 
