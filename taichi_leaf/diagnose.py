@@ -44,8 +44,10 @@ without repeats the cycle-to-cycle spread, an upper bound); forward selection of
 calibrated jointly with those already taken (bounded: a scrambled Sobol design over the bounds, then
 a Gauss-Newton refinement on regression Jacobians from the best start: ``refine``), ranked by BIC with the effective number of
 independent samples (n_eff = n (1 - rho) / (1 + rho), rho the residual's lag-1 autocorrelation), taken if
-it wins by ``evidence``, until the misfit is no longer significant above the noise floor; 95 % intervals
-from the Jacobian; when the best two are within the margin, the stand run of [diagnose.design] that tells
+it wins by ``evidence``, until the misfit is no longer significant above the noise floor (and the model's
+own scatter, ``model_scatter``: stick-slip with static above kinetic friction is chaotic); 95 % intervals
+from the Jacobian, or for static/kinetic friction from its profile along gamma (``profiled``); when the
+best two are within the margin, the stand run of [diagnose.design] that tells
 them apart best; the answer checked on the held-out cycles. ``synthesize`` writes twin-experiment data.
 Road records: the same workflow with ``RoadModel`` (the vehicle on the measured road), ``RoadProblem`` (the
 comfort-weighted accelerations) and ``road_noise_floor``.
