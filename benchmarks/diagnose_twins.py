@@ -29,6 +29,7 @@ ROAD_RUN = ROOT / "meshes" / "road_small_run.toml"
 ROAD = ["interleaf_friction", "tyre_stiffness"]
 ALL = ["interleaf_friction", "static_kinetic_friction", "leaf_clearance", "viscous_damping"]
 TWO_AMPLITUDES = [dict(amplitude=0.001, frequency=40.0, offset=0.001), dict(amplitude=0.0003, frequency=40.0, offset=0.0003)]
+DESIGN = "[diagnose.design]\namplitudes = [0.0003, 0.001, 0.003]\nfrequencies = [20.0, 40.0]\ncycles = 2\n"
 TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
     "static_kinetic": ({"static_kinetic_friction": {"mu_s": 0.32, "mu_k": 0.12, "gamma": 30.0}}, TWO_AMPLITUDES,
                        ["interleaf_friction", "static_kinetic_friction"]),
@@ -45,11 +46,12 @@ TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
 }
 
 
-def run_file(tmp, candidates, road=False):
+def run_file(tmp, candidates, road=False, design=False):
+    """The twins' run file with these [diagnose] candidates (and ``design``: the stand runs DESIGN)."""
     run, spring = (ROAD_RUN, "road_small.toml") if road else (RUN, "diagnose_small.toml")
     p = Path(tmp) / f"run_{'road_' if road else ''}{'_'.join(c.split('_')[0] for c in candidates)}.toml"
     p.write_text(run.read_text().replace(f'"{spring}"', f'"{ROOT / "meshes" / spring}"')
-                 + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n")
+                 + f"\n[diagnose]\ncandidates = {json.dumps(candidates)}\n" + (DESIGN if design else ""))
     return p
 
 
@@ -83,12 +85,19 @@ def main():
         hidden, runs, cands = TWINS[name]
         t0 = time.perf_counter()
         road = name.startswith("road_")
-        folder, _ = dg.synthesize(run_file(root, cands, road), root / f"data_{name}", hidden,
+        folder, _ = dg.synthesize(run_file(root, cands, road, design=name.startswith("static_kinetic")),
+                                  root / f"data_{name}", hidden,
                                   noise=0.01 if road else 0.002, seed=21, models=models, runs=runs, repeats=2)
         r = dg.diagnose(folder, root / f"out_{name}", models=models, progress=lambda s: None)
         truth = json.loads((folder / "truth.json").read_text())
         rows.append(row(name, hidden, r, truth, time.perf_counter() - t0))
         print(rows[-1], flush=True)
+        if (r["profile"] or {}).get("design"):
+            p = r["profile"]["design"][0]
+            print(f"  {name}: to narrow {r['profile']['param']}: run {p['amplitude'] * 1e3:g} mm at {p['frequency']:g} Hz"
+                  f" ({p['rms_difference_over_noise']:.2f} x the noise with the scatter; next "
+                  + ", ".join(f"{d['amplitude'] * 1e3:g} mm {d['frequency']:g} Hz {d['rms_difference_over_noise']:.2f}"
+                              for d in r["profile"]["design"][1:]) + ")", flush=True)
     print("\n| hidden | answer | parameters [95 % interval] | gap before / after / noise floor | effects in order "
           "(gap closed) | stand runs + preloads | wall |\n|---|---|---|---|---|---|---|")
     print("\n".join(rows))

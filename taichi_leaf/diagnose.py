@@ -386,11 +386,12 @@ def _bounds(toml, given, exp):
 
 def _design(toml, table, exp):
     """[diagnose.design]: amplitudes x frequencies (and cycles, offset) the user can run, each a stand run
-    the mesh can resolve; it needs two candidates to tell apart."""
+    the mesh can resolve; it needs two candidates to tell apart, or one with a profiled parameter to narrow."""
     where = "[diagnose.design]"
-    if len(exp.candidates) < 2:
+    if len(exp.candidates) < 2 and not any(fx.effect(c).profile for c in exp.candidates):
         _fail(toml, f"{where}: an experiment design tells candidates apart, and [diagnose] candidates = "
-                    f"{list(exp.candidates)!r} has fewer than two")
+                    f"{list(exp.candidates)!r} has fewer than two (nor one with a profiled parameter, as "
+                    f"static_kinetic_friction's gamma)")
     if not isinstance(table, dict):
         _fail(toml, f"[diagnose] design = {table!r}: must be a table [diagnose.design]")
     unknown = set(table) - {"amplitudes", "frequencies", "cycles", "offset"}
@@ -1628,6 +1629,12 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
                 progress("diagnose: predicting the design runs ...")
                 indistinct["design"] = design(exp, models, floor, (a, b))
                 indistinct["proposal"] = indistinct["design"][0]
+    profiled_report = _profile_report(fit, n_eff) if fit and fit.get("profile") else None
+    ends = profile_ends(fit["profile"], ints[fit["profile"]["param"]]) if profiled_report else None
+    if ends and exp.design and floor:       # the run that would narrow the profiled parameter's interval
+        progress(f"diagnose: predicting the design runs for {fit['profile']['param']} ...")
+        profiled_report["design"] = design(exp, models, with_scatter(floor, scatter) if scatter else floor, ends)
+        profiled_report["ends"] = [e["values"] for e in ends]
     variant = variant_of(exp.base, fit["values"]) if fit else exp.base
     gap_hold_before = gap(prob.residual(exp.base, holdout=True))
     gap_hold_after = gap(prob.residual(variant, holdout=True))
@@ -1644,7 +1651,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         misfit=left,
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
                  f"noise floor{with_own} (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
-        model_scatter=scatter, profile=_profile_report(fit, n_eff) if fit and fit.get("profile") else None,
+        model_scatter=scatter, profile=profiled_report,
         scatter=(f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but "
                  f"within the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their "
                  f"bounds part by {scatter['nrmse']:.4f} (stick-slip is chaotic), so this is not a missing effect; "
@@ -1771,6 +1778,25 @@ def _profile_report(fit, n_eff):
                                            for g, e, pt, o in zip(prof["grid"], prof["gaps"], prof["points"], ok)])
 
 
+def _design_lines(rows, against):
+    """The design runs (``design``) as Markdown: the first proposed, then the table."""
+    p = rows[0]
+    return ([f"Run next: amplitude {p['amplitude'] * 1e3:g} mm, {p['frequency']:g} Hz, {p['cycles']} cycles "
+             f"(offset {p['offset'] * 1e3:g} mm): predicted difference {p['rms_difference_over_noise']:.1f} x "
+             f"{against}, evidence ~{p['expected_evidence']:.0f}.", "",
+             "| amplitude mm | frequency Hz | cycles | RMS difference / noise | evidence |", "|---|---|---|---|---|"]
+            + [f"| {d['amplitude'] * 1e3:g} | {d['frequency']:g} | {d['cycles']} | "
+               f"{d['rms_difference_over_noise']:.2f} | {d['expected_evidence']:.1f} |" for d in rows])
+
+
+def profile_ends(prof, interval):
+    """The profile's optima at the lowest and highest of its values inside the profiled parameter's
+    ``interval`` (as fits {values}): what a run must tell apart to narrow it; None where fewer than two lie in
+    it."""
+    inside = [pt for v, pt in zip(prof["grid"], prof["points"]) if interval[0] <= v <= interval[1]]
+    return (dict(values=inside[0]), dict(values=inside[-1])) if len(inside) > 1 else None
+
+
 def _params(values, intervals=None):
     return ", ".join(f"{k} = {v:.4g}" + (f" [{intervals[k][0]:.4g}, {intervals[k][1]:.4g}]" if intervals else "")
                      for k, v in values.items()) or "-"
@@ -1792,13 +1818,7 @@ def report_markdown(r, figures=()):
         lines += [f"**This record cannot separate `{ind['effects'][0]}` and `{ind['effects'][1]}`** (BIC "
                   f"{ind['score_difference']:.1f} apart, evidence needs {r['evidence']:g})."]
         if "proposal" in ind:
-            p = ind["proposal"]
-            lines += [f"Run next: amplitude {p['amplitude'] * 1e3:g} mm, {p['frequency']:g} Hz, {p['cycles']} cycles "
-                      f"(offset {p['offset'] * 1e3:g} mm): predicted difference {p['rms_difference_over_noise']:.1f} x "
-                      f"the noise, evidence ~{p['expected_evidence']:.0f}.", "",
-                      "| amplitude mm | frequency Hz | cycles | RMS difference / noise | evidence |", "|---|---|---|---|---|"]
-            lines += [f"| {d['amplitude'] * 1e3:g} | {d['frequency']:g} | {d['cycles']} | "
-                      f"{d['rms_difference_over_noise']:.2f} | {d['expected_evidence']:.1f} |" for d in ind["design"]]
+            lines += _design_lines(ind["design"], "the noise")
         else:
             lines += ["Give [diagnose.design] amplitudes, frequencies, cycles (the runs you can make) for the run "
                       "that tells them apart."]
@@ -1830,6 +1850,10 @@ def report_markdown(r, figures=()):
         lines += [f"| {w['value']:.4g} | {_params(w['parameters'])} | {w['gap']:.4f} | {'yes' if w['consistent'] else 'no'} |"
                   for w in pr["rows"]]
         lines += [""]
+        if pr.get("design"):
+            a, b = (_flat(e)[pr["param"]] for e in pr["ends"])
+            lines += [f"To narrow {pr['param']} (its fits at {a:.4g} and {b:.4g} told apart):"]
+            lines += _design_lines(pr["design"], "the noise with the model's scatter") + [""]
     lines += [f"n = {r['n']}, n_eff = {r['n_eff']:.1f}; an effect must beat the model's BIC by {r['evidence']:g}.", ""]
     if r["effects"]:
         lines += ["| order | effect | gap before | gap after | closed | BIC gain |", "|---|---|---|---|---|---|"]

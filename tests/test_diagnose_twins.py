@@ -513,3 +513,25 @@ def test_a_fit_left_above_the_floor_profiles_its_valley_parameter_and_finds_the_
     fit = dg.calibrate(exact, ["static_kinetic_friction"], bounds, floor=dict(floor, nrmse=0.05))
     assert fit["scatter"]["nrmse"] < 1e-8 and fit["profile"] is None
     assert len(exact.asked) == plain["evaluations"] + 1 == fit["evaluations"]
+
+
+def test_the_run_to_narrow_a_profiled_parameter_tells_its_intervals_ends_apart(tmp_path):
+    """profile_ends: the profile's optima at the lowest and highest of its values inside gamma's interval (what
+    a run must tell apart to narrow it), none with one value in it; the report's Markdown proposes the design's
+    first run for it. A design with one candidate is refused unless that candidate has a profiled parameter."""
+    pts = [{"static_kinetic_friction": dict(mu_s=0.2 + 0.05 * i, mu_k=0.1, gamma=g)}
+           for i, g in enumerate((3.125, 12.5, 50.0, 200.0))]
+    prof = dict(param="gamma", grid=[3.125, 12.5, 50.0, 200.0], points=pts, gaps=[0.003, 0.002, 0.0021, 0.004])
+    a, b = dg.profile_ends(prof, (3.125, 50.0))
+    assert a["values"] is pts[0] and b["values"] is pts[2]
+    assert dg.profile_ends(prof, (5.0, 40.0)) is None
+    rows = [dict(amplitude=0.003, frequency=40.0, cycles=2, offset=0.003, rms_difference_over_noise=2.5,
+                 expected_evidence=80.0), dict(amplitude=0.0003, frequency=20.0, cycles=2, offset=0.0003,
+                                               rms_difference_over_noise=0.4, expected_evidence=3.0)]
+    lines = dg._design_lines(rows, "the noise with the model's scatter")
+    assert lines[0].startswith("Run next: amplitude 3 mm, 40 Hz, 2 cycles") and "2.5 x the noise with" in lines[0]
+    assert lines[-1] == "| 0.3 | 20 | 2 | 0.40 | 3.0 |"
+    _record(tmp_path, "a")
+    _experiment(tmp_path, ["a"], '[diagnose]\ncandidates = ["static_kinetic_friction"]\n[diagnose.design]\n'
+                                 'amplitudes = [0.001]\nfrequencies = [40.0]\n')
+    assert dg.load_experiment(tmp_path).design[0]["amplitude"] == 0.001
