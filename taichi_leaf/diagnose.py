@@ -976,25 +976,24 @@ def profiled(fit, floor):
     lo_f, hi_f = fit["lo"][free], fit["hi"][free]
     x = sp.vector(fit["values"])
     sp.cache[_point_key(x)] = fit["residual"]
-    new = np.array([n == names[-1] for n, _ in fit["keys"]])[free]
+    keys = [k for k, f in zip(fit["keys"], free) if f]
+    new = np.array([n == names[-1] for n, _ in keys])
     half = np.where(new, 0.125, 0.05) * (hi_f - lo_f)
-    j = [i for i, (n, p) in enumerate(np.array(fit["keys"], dtype=object)[free])
-         if new[i] and fx.effect(n).profile == p.name]
+    j = [i for i, (n, p) in enumerate(keys) if new[i] and fx.effect(n).profile == p.name]
 
     def scatter_at(x):
         r, rs = yield from sp.res([x, scatter_point(x, lo_f, hi_f)])
         return scatter_from(r, rs)
 
     r = fit["residual"]
-    n_eff = _n_eff(r, floor)
+    n_eff = _n_eff(r, floor)[0]
     out = dict(fit, scatter=(yield from scatter_at(x)), profile=None)
     if j and (misfit(r, n_eff, with_scatter(floor, out["scatter"]))["significant"]
               or out["scatter"]["nrmse"] ** 2 > band(gap(r), n_eff)):
         grid = profile_grid(lo_f[j[0]], hi_f[j[0]])
         xs = yield from profile(sp.res, x, j[0], grid, new, lo_f, hi_f, half)
-        out["profile"] = dict(param=np.array(fit["keys"], dtype=object)[free][j[0]][1].name,
-                              grid=[float(g) for g in grid], points=[sp.values(xp) for xp in xs],
-                              gaps=[gap(sp.cache[_point_key(xp)]) for xp in xs])
+        out["profile"] = dict(param=keys[j[0]][1].name, grid=[float(g) for g in grid],
+                              points=[sp.values(xp) for xp in xs], gaps=[gap(sp.cache[_point_key(xp)]) for xp in xs])
         x2, J2 = yield from refine(sp.res, xs[int(np.argmin([_sse(sp.cache[_point_key(xp)]) for xp in xs]))], lo_f,
                                    hi_f, half)
         if _sse(sp.cache[_point_key(x2)]) < _sse(r):
@@ -1294,11 +1293,11 @@ def scatter_from(r, r_moved):
 
 
 def _n_eff(r, floor):
-    """Effective samples of a residual: with a noise floor from repeats, the noise's own correlation's (a
-    misfit's is larger), else the residual's (``effective_samples``)."""
+    """(n_eff, rho) of a residual: with a noise floor from repeats, the noise's own correlation's (a misfit's
+    is larger), else the residual's (``effective_samples``)."""
     if floor and floor["method"] == "repeats":
-        return len(r) * (1 - floor["rho"]) / (1 + floor["rho"])
-    return effective_samples(r)[0]
+        return len(r) * (1 - floor["rho"]) / (1 + floor["rho"]), floor["rho"]
+    return effective_samples(r)
 
 
 def with_scatter(floor, scatter):
@@ -1506,11 +1505,7 @@ def _forward_selection(prob, exp, floor, progress, jobs, pool):
         trials = _calibrations(prob, exp, taken, remaining, current["values"] if current else None, jobs, progress,
                                pool)
         r_cur = current["residual"] if current else prob.residual(exp.base)     # (a start of every candidate)
-        if floor and floor["method"] == "repeats":     # the noise's own correlation (a misfit's is larger)
-            rho = floor["rho"]
-            n_eff = prob.n * (1 - rho) / (1 + rho)
-        else:
-            n_eff, rho = effective_samples(min([r_cur] + [t["residual"] for t in trials], key=_sse))
+        n_eff, rho = _n_eff(min([r_cur] + [t["residual"] for t in trials], key=_sse), floor)
         score_cur = bic(_sse(r_cur), prob.n, n_eff, current["k"] if current else 0)
         for t in trials:
             t["score"] = bic(_sse(t["residual"]), prob.n, n_eff, t["k"])
@@ -1525,14 +1520,14 @@ def _forward_selection(prob, exp, floor, progress, jobs, pool):
         held = next((t for t in trials if t["added"] == fx.contains(best["added"])), None)
         if floor and fx.effect(best["added"]).profile and (held is None or held["score"] - best["score"] > exp.evidence):
             # a valley parameter, and the effect it holds would not do (else that one is the answer)
-            best = trials[0] = dict(_calibrations(prob, exp, taken, [best["added"]], None, jobs, progress, pool,
-                                                  profile_of=best, floor=floor)[0], score=best["score"])
+            best = trials[0] = _calibrations(prob, exp, taken, [best["added"]], None, jobs, progress, pool,
+                                             profile_of=best, floor=floor)[0]
             best["score"] = bic(_sse(best["residual"]), prob.n, n_eff, best["k"])
         current, r_cur = best, best["residual"]
         remaining = [n for n in remaining if n not in (best["added"], fx.contains(best["added"]))]
         step["misfit"] = misfit(r_cur, n_eff, floor)
         if step["misfit"]["significant"]:             # above the noise: is it the model's own scatter?
-            step["scatter"] = model_scatter(prob, best)
+            step["scatter"] = best["scatter"] = model_scatter(prob, best)
             if step["scatter"] and step["scatter"]["nrmse"] > 0.0:
                 step["misfit"] = dict(misfit(r_cur, n_eff, with_scatter(floor, step["scatter"])),
                                       noise_only=step["misfit"])
@@ -1612,7 +1607,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
                                     closed=1 - gap(t["residual"]) / step["gap_before"],
                                     score_gain=step["score_before"] - t["score"]))
     left = misfit(r_fit, n_eff, floor)
-    scatter = (fit or {}).get("scatter") or ([s.get("scatter") for s in steps if s["taken"]] or [None])[-1]
+    scatter = fit.get("scatter") if fit else None       # (profiled's, or forward selection's where it was needed)
     if scatter and scatter["nrmse"] > 0.0:
         left = dict(misfit(r_fit, n_eff, with_scatter(floor, scatter)), noise_only=left)
     with_own = " with the model's own scatter" if "noise_only" in left else ""
