@@ -165,8 +165,8 @@ def cmd_sensitivity(args):
               for n in names}
     _, classes, kw = _road_sweep(args, check=lambda: _check_sensitivity(args, levels))
     print(f"sensitivity: {args.spring}, factors {', '.join(names)}, classes {', '.join(classes)}, {kw['duration']} s of "
-          f"road seed {args.seed}, on {_where(args)}; files in {args.out}", flush=True)
-    sensitivity(args.spring, args.out, levels, classes, args.seed, **kw)
+          f"road seeds {args.seed}..{args.seed + args.seeds - 1}, on {_where(args)}; files in {args.out}", flush=True)
+    sensitivity(args.spring, args.out, levels, classes, args.seed, seeds=args.seeds, **kw)
     print(Path(args.out, "sensitivity.md").read_text())
     return _figure("sensitivity", "tornado_figure", args.out)
 
@@ -623,21 +623,28 @@ def build_parser():
     p.set_defaults(func=cmd_uncertainty)
 
     p = command("sensitivity", cmd_sensitivity.__doc__, cmd_sensitivity.__doc__ + " Each factor moves one modelling "
-                "choice to each of its levels, everything else as the study runs it; both surfaces on the same road "
-                "(one seed); the effect of a level is its paired difference minus the baseline's, in percentage "
-                "points (taichi_leaf/sensitivity.py). Writes sensitivity.csv / .md, sweep.csv, fig_tornado.png.")
+                "choice to each of its levels, everything else as the study runs it; both surfaces on the same roads; "
+                "the effect of a level is its paired difference minus the baseline's, in percentage points, per road "
+                "and with several seeds its mean and 95 %% interval (taichi_leaf/sensitivity.py). Writes "
+                "sensitivity.csv / .md, sweep.csv, fig_tornado.png.")
     road_options(p, "sensitivity")
     p.set_defaults(classes="A,C", frictions="rusty_dry,graphite_grease")
-    p.add_argument("--seed", type=_number(int, positive=False), default=1, help="the road seed of every case")
+    p.add_argument("--seed0", "--seed", dest="seed", type=_number(int, positive=False), default=1,
+                   help="first road seed (every case runs seeds seed0 .. seed0 + N - 1)")
+    p.add_argument("--seeds", type=_number(int), default=1,
+                   help="N road realisations, the same for every level and the baseline: effects with 95 %% intervals")
     p.add_argument("--factors", default="gamma,penalty_scale,damping_percent,clearance,element_length,T_definition",
                    help="factors to vary, comma-separated, run in this order (element_length, a finer mesh, is the "
-                        "costliest)")
+                        "costliest; mesh, with --meshes, more so)")
     p.add_argument("--gamma", default="0,100", help="s/m, friction decay of eq. (2) (baseline 20)")
     p.add_argument("--penalty-scale", default="0.025,0.4", help="contact penalty scale, > 0 (baseline 0.1)")
     p.add_argument("--damping-percent", default="0,20", help="contact damping, %% of critical, 0..100 (baseline 10)")
     p.add_argument("--clearance", default="0.0005", help="m, leaf nip: lower leaves' tips lowered (baseline 0)")
     p.add_argument("--element-length", default="0.045", help="m, element length along the leaves (baseline: the "
                    "study mesh's 0.06)")
+    p.add_argument("--meshes", default="file", help="the spring's discretisation (baseline study: study.ROAD_MESH): "
+                   "file (the spring file's own [mesh]), width3 (three elements across the width: four contact nodes "
+                   "across each leaf tip)")
     p.add_argument("--t-definitions", default="seat_axle,lowpass_20hz,wk_weighted",
                    help="T measured otherwise, from the baseline's signals (no runs): seat_axle (RMS seat / axle), "
                         "lowpass_20hz (both 20 Hz low-passed), wk_weighted (both Wk-weighted); baseline body_axle")

@@ -2,9 +2,11 @@
 difference rusty_dry vs graphite_grease to the modelling choices that could suppress or exaggerate lock-up.
 
 The measured quantity is the study's paired relative difference 100 (x_rusty / x_graphite - 1) % of A(8), T
-and the RMS of axle, body and seat acceleration, both surfaces on the same road (one common seed;
-study_stats.paired). A factor moves one modelling choice from the baseline to a level, everything else as
-the baseline; its effect is the level's difference minus the baseline's, in percentage points (pp).
+and the RMS of axle, body and seat acceleration, both surfaces on the same road (study_stats.paired). A factor
+moves one modelling choice from the baseline to a level, everything else as the baseline; its effect is the
+level's difference minus the baseline's, in percentage points (pp). With several road seeds every level and
+the baseline run on the same roads, the effect is taken per road and its mean gets a 95 % Student-t interval
+(common random numbers twice over: the road cancels in each difference and again in the effect).
 
 Factors (FACTORS; baseline = what the study runs):
 
@@ -14,6 +16,8 @@ Factors (FACTORS; baseline = what the study runs):
 * clearance: leaf nip, Spring.clearance (m): the lower leaves' tips lowered, less tip preload after the clamp
   closes;
 * element_length: the mesh's element length along the leaves (m; study.ROAD_MESH's otherwise);
+* mesh: the spring's discretisation by name (MESHES): the study mesh, the spring file's own [mesh], or the
+  study mesh with three elements across the width (four contact nodes in each row across a leaf tip, not two);
 * T_definition: how T is measured, post-processing of the baseline's signals only (no runs): T_DEFINITIONS.
 
 Every level that is a modelling variant is a pair of setups (preload and static load per surface) and their
@@ -37,7 +41,8 @@ LOWPASS_HZ = 20.0
 @dataclass(frozen=True)
 class Factor:
     """One modelling choice: its option, unit, baseline, default levels and valid range (``lo`` < or <= x <=
-    ``hi``, ``open_lo``: x > lo); ``names``: a post-processing factor's levels are names, not numbers."""
+    ``hi``, ``open_lo``: x > lo); ``names``: the levels are these names, not numbers; ``post``: a
+    post-processing of the baseline's signals (no runs)."""
 
     name: str
     option: str
@@ -49,6 +54,7 @@ class Factor:
     hi: float = math.inf
     open_lo: bool = False
     names: tuple = ()
+    post: bool = False
 
 
 def _t_eq4(sig):
@@ -85,12 +91,26 @@ def _t_weighted(sig):
 
 
 T_DEFINITIONS = {"body_axle": _t_eq4, "seat_axle": _t_seat, "lowpass_20hz": _t_lowpass, "wk_weighted": _t_weighted}
+
+
+def mesh_of(name, spring, mesh):
+    """The study._loaded mesh (ROAD_MESH keys) of a ``mesh`` level: study (``mesh``), file (the spring file's
+    own [mesh] divisions, ``spring`` not remeshed) or width3 (``mesh`` with three elements across the width)."""
+    if name == "study":
+        return dict(mesh)
+    if name == "file":
+        return dict(element_length=spring.element_length, through_thickness=spring.n_thickness,
+                    across_width=spring.n_width)
+    return dict(mesh, across_width=3)
+
+
+MESHES = ("study", "file", "width3")
 # stages.preload's contact defaults (tests/test_sensitivity.py checks them against its signature)
 DAMPING_PERCENT, PENALTY_SCALE = 10.0, 0.1
 
 
 def factors(base_element_length=0.06):
-    """{name: Factor} in the order the sweep runs them (the mesh last: the costliest)."""
+    """{name: Factor} in the order the sweep runs them (the meshes last: the costliest)."""
     from .contact import DEFAULT_GAMMA
 
     return {f.name: f for f in (
@@ -102,8 +122,10 @@ def factors(base_element_length=0.06):
         Factor("clearance", "--clearance", "m", 0.0, (5e-4,), "leaf nip: lower leaves' tips lowered (Spring.clearance)"),
         Factor("element_length", "--element-length", "m", base_element_length, (0.045,),
                "element length along the leaves", open_lo=True),
+        Factor("mesh", "--meshes", "", "study", ("file",), "the spring's discretisation", names=MESHES),
         Factor("T_definition", "--t-definitions", "", "body_axle", ("seat_axle", "lowpass_20hz", "wk_weighted"),
-               "T measured otherwise (post-processing of the baseline's signals)", names=tuple(T_DEFINITIONS)),
+               "T measured otherwise (post-processing of the baseline's signals)", names=tuple(T_DEFINITIONS),
+               post=True),
     )}
 
 
@@ -112,7 +134,8 @@ def check_level(f, text, spring=None):
     the spring cannot take is refused. Errors name the option."""
     if f.names:
         if text not in f.names:
-            raise ValueError(f"{f.option} {text!r}: unknown T definition; known: {', '.join(f.names)}")
+            what = "T definition" if f.post else "level"
+            raise ValueError(f"{f.option} {text!r}: unknown {what}; known: {', '.join(f.names)}")
         return text
     try:
         x = float(text)
@@ -149,18 +172,20 @@ def plan(levels, spring, mesh):
 def variant_of(factor, value):
     """The setup change {factor: value} of one level: {} where the level is the baseline's (it then shares the
     baseline's runs) and for a post-processing factor."""
-    if factor.names or value == factor.baseline:
+    if factor.post or value == factor.baseline:
         return {}
     return {factor.name: value}
 
 
 def variant_key(change):
-    return BASE if not change else "_".join(f"{k}_{v:g}" for k, v in change.items())
+    return BASE if not change else "_".join(f"{k}_{v}" if isinstance(v, str) else f"{k}_{v:g}"
+                                            for k, v in change.items())
 
 
-def sweep_of(spring_path, levels, classes, seed, duration, mesh, fade, skip, scaling, arch="cpu"):
+def sweep_of(spring_path, levels, classes, seeds, duration, mesh, fade, skip, scaling, arch="cpu"):
     """(the Sweep, {(factor, level): variant key}): every distinct variant x PAIR surface one setup and its
-    class roads on road ``seed`` (study.road_sweep, case keys <variant>__<surface>_<class>)."""
+    class roads on every road of ``seeds`` (study.road_sweep, case keys <variant>__<surface>_<class>, with
+    several seeds <variant>__<surface>_<class>_s<seed>)."""
     from .contact import friction_preset
     from .study import road_sweep
 
@@ -179,14 +204,16 @@ def sweep_of(spring_path, levels, classes, seed, duration, mesh, fade, skip, sca
             prefix = f"{k}{SEP}{s}"
             frictions[prefix] = f if "gamma" not in c else replace(f, gamma=c["gamma"])
             tags[prefix] = dict(surface_condition=s, variant=k)
-            setup[prefix] = _setup_change(c, mesh)
-    sw = road_sweep("sensitivity", spring_path, frictions, classes, (seed,), duration, mesh, fade, skip, scaling, arch,
-                    tags, setup)
+            setup[prefix] = _setup_change(c, mesh, spring_path)
+    sw = road_sweep("sensitivity", spring_path, frictions, classes, tuple(seeds), duration, mesh, fade, skip, scaling,
+                    arch, tags, setup)
     return sw, keys
 
 
-def _setup_change(change, mesh):
+def _setup_change(change, mesh, spring_path):
     """study._loaded keys of a variant: contact (penalty_scale, damping_percent), clearance, mesh."""
+    from .spring import load_spring
+
     out, contact = {}, {}
     for k, v in change.items():
         if k in ("penalty_scale", "damping_percent"):
@@ -195,41 +222,66 @@ def _setup_change(change, mesh):
             out["clearance"] = v
         elif k == "element_length":
             out["mesh"] = dict(mesh, element_length=v)
+        elif k == "mesh":
+            out["mesh"] = mesh_of(v, load_spring(spring_path), mesh)
     if contact:
         out["contact"] = contact
     return out
 
 
 def differences(rows, variant):
-    """{(class, metric label): relative difference %} of PAIR on the variant's rows (study_stats.paired)."""
+    """{(class, metric label): {seed: relative difference %}} of PAIR on the variant's rows (study_stats.paired)."""
     from .study_stats import paired
 
     sel = [r for r in rows if r["variant"] == variant]
-    return {(p["road_class"], p["metric"]): p["mean_percent"] for p in paired(sel, {}, pairs=(PAIR,))}
+    return {(p["road_class"], p["metric"]): dict(zip(map(int, p["seeds"].split()), p["per_seed_percent"]))
+            for p in paired(sel, {}, pairs=(PAIR,))}
 
 
 def t_differences(rows, out, skip, definition):
-    """{class: relative T difference %} of PAIR with T measured by ``definition`` (T_DEFINITIONS) from the
-    baseline's signals.csv after ``skip`` s (the cases' own comfort window)."""
+    """{class: {seed: relative T difference %}} of PAIR with T measured by ``definition`` (T_DEFINITIONS) from
+    the baseline's signals.csv after ``skip`` s (the cases' own comfort window)."""
     from .comfort import read_signals_csv
+    from .study_stats import _seed
 
     t = {}
     for r in rows:
         if r["variant"] == BASE:
             sig = read_signals_csv(Path(out) / "cases" / r["case"] / "signals.csv")
             keep = sig["time_s"] >= skip
-            t[r["surface_condition"], r["road_class"]] = T_DEFINITIONS[definition]({k: v[keep] for k, v in sig.items()})
+            t[r["surface_condition"], r["road_class"], _seed(r)] = T_DEFINITIONS[definition](
+                {k: v[keep] for k, v in sig.items()})
     a, b = PAIR
-    return {c: 100 * (t[a, c] / t[b, c] - 1) for (s, c) in t if s == a}
+    out_d = {}
+    for (s, c, seed), v in t.items():
+        if s == a and (b, c, seed) in t:
+            out_d.setdefault(c, {})[seed] = 100 * (v / t[b, c, seed] - 1)
+    return out_d
 
 
-COLUMNS = ("factor", "option", "level", "baseline_level", "unit", "variant", "road_class", "metric",
-           "difference_percent", "baseline_percent", "effect_points", "paper_percent")
+COLUMNS = ("factor", "option", "level", "baseline_level", "unit", "variant", "road_class", "metric", "n_seeds",
+           "seeds", "difference_percent", "difference_ci95_half", "baseline_percent", "baseline_ci95_half",
+           "effect_points", "effect_ci95_low", "effect_ci95_high", "effect_significant", "paper_percent")
+
+
+def _stats(level, base):
+    """Mean and 95 % half-width of the level's difference, of the baseline's, and the effect's mean, interval and
+    significance, over the seeds both ran (per seed: level - baseline on the same road; no interval with one)."""
+    from .study_stats import mean_interval
+
+    seeds = sorted(set(level) & set(base))
+    d, hd, n = mean_interval([level[s] for s in seeds])
+    b, hb, _ = mean_interval([base[s] for s in seeds])
+    e, he, _ = mean_interval([level[s] - base[s] for s in seeds])
+    return dict(n_seeds=n, seeds=" ".join(map(str, seeds)), difference_percent=d, difference_ci95_half=hd,
+                baseline_percent=b, baseline_ci95_half=hb, effect_points=e, effect_ci95_low=e - he,
+                effect_ci95_high=e + he, effect_significant=None if n < 2 else bool(e - he > 0 or e + he < 0))
 
 
 def table(rows, levels, keys, out, skip, mesh):
-    """Rows of sensitivity.csv: per factor, level, class and metric the PAIR difference, the baseline's, the
-    effect (pp) and the paper's difference (A(8), T)."""
+    """Rows of sensitivity.csv: per factor, level, class and metric the PAIR difference, the baseline's and the
+    effect (pp), each a mean over the seeds with its 95 % interval (``_stats``), and the paper's difference
+    (A(8), T)."""
     from .study import paper_table5
     from .study_stats import PAIRED_METRICS, _paper_relative
 
@@ -241,7 +293,7 @@ def table(rows, levels, keys, out, skip, mesh):
     for name, values in levels.items():
         f = known[name]
         for v in values:
-            if f.names:
+            if f.post:
                 d = ({c: base[c, "T"] for c in classes} if v == f.baseline else t_differences(rows, out, skip, v))
                 got = {(c, "T"): d[c] for c in classes}
             else:
@@ -252,8 +304,7 @@ def table(rows, levels, keys, out, skip, mesh):
                         continue
                     out_rows.append(dict(factor=name, option=f.option, level=v, baseline_level=f.baseline, unit=f.unit,
                                          variant=keys.get((name, v), BASE), road_class=c, metric=label,
-                                         difference_percent=got[c, label], baseline_percent=base[c, label],
-                                         effect_points=got[c, label] - base[c, label],
+                                         **_stats(got[c, label], base[c, label]),
                                          paper_percent=_paper_relative(paper, *PAIR, c, index)))
     return out_rows
 
@@ -279,35 +330,52 @@ def write(out_rows, out, note):
                               for r in out_rows))
 
     def fmt(f, lv, c, m, key="difference_percent"):
+        """The mean, with several seeds +- its 95 % half-width (an effect's interval excluding 0 marked *)."""
         r = cell.get((f, lv, c, m))
-        return "" if r is None else f"{r[key]:+.1f}"
+        if r is None:
+            return ""
+        if key == "effect_points":
+            half = 0.5 * (r["effect_ci95_high"] - r["effect_ci95_low"])
+            star = "*" if r["effect_significant"] else ""
+        else:
+            half, star = r["difference_ci95_half"], ""
+        return f"{r[key]:+.1f}" + (f" ± {half:.1f}{star}" if math.isfinite(half) else "")
 
     for f, lv, bl, unit, c in seen:
         lines.append(f"| {f} | {lv} ({bl}) {unit} | {c} | {fmt(f, lv, c, 'A(8)')} | {fmt(f, lv, c, 'A(8)', 'effect_points')} "
                      f"| {fmt(f, lv, c, 'T')} | {fmt(f, lv, c, 'T', 'effect_points')} | {fmt(f, lv, c, 'RMS axle')} | "
                      f"{fmt(f, lv, c, 'RMS body')} | {fmt(f, lv, c, 'RMS seat')} |")
-    base = {(r["road_class"], r["metric"]): r["baseline_percent"] for r in out_rows}
+    base = {(r["road_class"], r["metric"]): r for r in out_rows}
     classes = list(dict.fromkeys(c for c, _ in base))
+
+    def at(c, m):
+        """The baseline's difference, with several seeds +- its 95 % half-width."""
+        r = base.get((c, m))
+        if r is None:
+            return f"{math.nan:+.1f}"
+        h = r["baseline_ci95_half"]
+        return f"{r['baseline_percent']:+.1f}" + (f" ± {h:.1f}" if math.isfinite(h) else "")
+
     lines += ["", f"Baseline {PAIR[0]} vs {PAIR[1]} on the same road, and the RMS axle change the paper's T change would "
               "need with our body RMS change (T = RMS_b / RMS_a):", "",
               "| class | A(8) % | paper | T % | paper | RMS axle % | RMS body % | axle change for the paper's T % |",
               "|---|---|---|---|---|---|---|---|"]
     for c in classes:
         paper = {r["metric"]: r["paper_percent"] for r in out_rows if r["road_class"] == c}
-        need = (required_axle_change(base[c, "RMS body"], paper["T"])
+        need = (required_axle_change(base[c, "RMS body"]["baseline_percent"], paper["T"])
                 if (c, "RMS body") in base and math.isfinite(paper.get("T", math.nan)) else math.nan)
-        lines.append(f"| {c} | {base[c, 'A(8)']:+.1f} | {paper['A(8)']:+.1f} | {base[c, 'T']:+.1f} | {paper['T']:+.1f} | "
-                     f"{base.get((c, 'RMS axle'), math.nan):+.1f} | {base.get((c, 'RMS body'), math.nan):+.1f} | "
-                     f"{need:+.1f} |")
+        lines.append(f"| {c} | {at(c, 'A(8)')} | {paper['A(8)']:+.1f} | {at(c, 'T')} | {paper['T']:+.1f} | "
+                     f"{at(c, 'RMS axle')} | {at(c, 'RMS body')} | {need:+.1f} |")
     (out / "sensitivity.md").write_text("\n".join(lines) + "\n")
 
 
 def sensitivity(spring_path, out, levels, classes=("A", "C"), seed=1, duration=2.0, mesh=None, fade=0.5, skip=None,
                 mass_scaling_dt=None, fibre_scaling_dt="auto", arch="cpu", jobs=None, scheduler=None, resume=False,
-                progress=True, dask_client=None):
+                progress=True, dask_client=None, seeds=1):
     """The sweep of the module docstring on the spring file: ``levels`` {factor: [level text, ...]} (checked
-    before anything starts). Writes the sweep's files (cases/<variant>__<surface>_<class>/, results/,
-    sweep.csv), sensitivity.csv / .md and sensitivity.json. Returns the sensitivity rows."""
+    before anything starts), every case on the roads of seeds ``seed`` .. ``seed + seeds - 1``. Writes the
+    sweep's files (cases/<variant>__<surface>_<class>[_s<seed>]/, results/, sweep.csv), sensitivity.csv / .md
+    and sensitivity.json. Returns the sensitivity rows."""
     import os
     import time
 
@@ -318,18 +386,26 @@ def sensitivity(spring_path, out, levels, classes=("A", "C"), seed=1, duration=2
 
     mesh = ROAD_MESH if mesh is None else mesh
     scaling = (mass_scaling_dt, None if mass_scaling_dt else fibre_scaling_dt)
+    if not (isinstance(seeds, int) and seeds >= 1):
+        raise ValueError(f"--seeds {seeds!r}: must be an integer >= 1")
+    road_seeds = tuple(range(seed, seed + seeds))
     checked = plan(levels, remesh(load_spring(spring_path), mesh), mesh)
-    n = len(sweep_of(spring_path, checked, classes, seed, duration, mesh, fade, None, scaling, arch)[0].cases)
+    n = len(sweep_of(spring_path, checked, classes, road_seeds, duration, mesh, fade, None, scaling, arch)[0].cases)
     skip_s = check_roads(spring_path, out, duration, fade, skip, classes, n,
                          min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed)
-    sw, keys = sweep_of(spring_path, checked, classes, seed, duration, mesh, fade, skip_s, scaling, arch)
+    sw, keys = sweep_of(spring_path, checked, classes, road_seeds, duration, mesh, fade, skip_s, scaling, arch)
     t0 = time.perf_counter()
     rows = sweep.run(sw, out, scheduler, jobs, resume, progress, dask_client=dask_client)
     out_rows = table(rows, checked, keys, out, skip_s, mesh)
+    roads = (f"road seed {seed}" if seeds == 1 else
+             f"road seeds {seed}..{road_seeds[-1]}, every level and the baseline on the same roads")
     write(out_rows, out, f"One-at-a-time sensitivity of the paired difference {PAIR[0]} vs {PAIR[1]} (100 (x_a / x_b "
-          f"- 1) %, both on road seed {seed}, {duration} s at 20 m/s, metrics after {skip_s} s); effect = the level's "
-          f"difference minus the baseline's, in percentage points. One road, one seed: no interval.")
+          f"- 1) %, both on the same road; {roads}; {duration} s at 20 m/s, metrics after {skip_s} s); effect = the "
+          f"level's difference minus the baseline's, in percentage points, "
+          + ("taken per road: mean ± the half-width of its 95 % Student-t interval over the roads, * where it "
+             "excludes 0." if seeds > 1 else "one road: no interval."))
     write_json(Path(out) / "sensitivity.json", dict(spring=str(spring_path), levels={k: list(v) for k, v in checked.items()},
-                                                    classes=list(classes), seed=seed, duration_s=duration, skip_s=skip_s,
-                                                    mesh=mesh, wall_s=time.perf_counter() - t0, rows=out_rows))
+                                                    classes=list(classes), seed=seed, seeds=list(road_seeds),
+                                                    duration_s=duration, skip_s=skip_s, mesh=mesh,
+                                                    wall_s=time.perf_counter() - t0, rows=out_rows))
     return out_rows

@@ -2,8 +2,8 @@
 
 fig_tornado.png: per road class (columns) the A(8) and T differences rusty vs graphite (rows): for every
 factor a bar per level from 0 to its effect (the level's difference minus the baseline's, percentage
-points), labelled with the level; factors sorted by their largest effect; the baseline's difference and the
-paper's in the panel title.
+points), labelled with the level, with several road seeds its 95 % interval as an error bar; factors sorted
+by their largest effect; the baseline's difference and the paper's in the panel title.
 """
 
 import csv
@@ -43,7 +43,10 @@ def tornado_figure(folder, out=None):
                 levels = [r for r in sel if r["factor"] == name]
                 for k, r in enumerate(levels):
                     e, off = float(r["effect_points"]), (k - (len(levels) - 1) / 2) * 0.8 / max(len(levels), 1)
-                    ax.barh(y + off, e, 0.8 / max(len(levels), 1), color=f"C{k}", alpha=0.7)
+                    lo, hi = (float(r.get(c) or "nan") for c in ("effect_ci95_low", "effect_ci95_high"))
+                    err = [[e - lo], [hi - e]] if np.isfinite(lo) else None
+                    ax.barh(y + off, e, 0.8 / max(len(levels), 1), color=f"C{k}", alpha=0.7, xerr=err,
+                            error_kw=dict(lw=0.8, capsize=2))
                     ax.annotate(_label(r), (e, y + off), fontsize="x-small", va="center",
                                 ha="left" if e >= 0 else "right", xytext=(3 if e >= 0 else -3, 0),
                                 textcoords="offset points")
