@@ -46,7 +46,8 @@ a Gauss-Newton refinement on regression Jacobians from the best start: ``refine`
 independent samples (n_eff = n (1 - rho) / (1 + rho), rho the residual's lag-1 autocorrelation), taken if
 it wins by ``evidence``, until the misfit is no longer significant above the noise floor (and the model's
 own scatter, ``model_scatter``: stick-slip with static above kinetic friction is chaotic); 95 % intervals
-from the Jacobian, or for static/kinetic friction from its profile along gamma (``profiled``); when the
+from the Jacobian, or for static/kinetic friction from its profile along gamma (``profiled``; where the model
+is chaotic on the record's scale, fitted to the mean of ENSEMBLE runs per point: ``_Ensemble``); when the
 best two are within the margin, the stand run of [diagnose.design] that tells
 them apart best; the answer checked on the held-out cycles. ``synthesize`` writes twin-experiment data.
 Road records: the same workflow with ``RoadModel`` (the vehicle on the measured road), ``RoadProblem`` (the
@@ -84,6 +85,7 @@ EXTRA = {"stand": {"t_ramp"}, "measurement": {"data", "sample_rate", "lowpass", 
 EVIDENCE = 10.0          # BIC difference for 'very strong' evidence (Kass & Raftery 1995)
 SIGNIFICANCE = 0.01      # a misfit above the noise floor is significant at this level (F test)
 SCATTER_REL = 1e-9       # share of a parameter's bounds by which ``model_scatter`` moves the fit: far below any interval
+ENSEMBLE = 4             # runs whose mean a chaotic model's point is, in ``profiled`` (``_Ensemble``)
 METRIC = ("nrmse_force: RMS of the force residual / range of the measured force, over the window (pooled over "
           "the records, each by its own range)")
 ROAD_METRIC = ("nrms_road: RMS of the residual of the Wk-weighted seat and the band-limited (ISO 2631-1 Hh Hl, "
@@ -963,6 +965,39 @@ def calibration(base, names, bounds, start=None, also=lambda: []):
     return dict(fit, values=values(x), residual=cache[_point_key(x)], jac=J, evaluations=len(cache))
 
 
+class _Ensemble:
+    """The residuals of the mean response of ``size`` runs per point (``res``, a generator as ``_Space.res``): the
+    point itself and size - 1 copies moved by k SCATTER_REL of the bounds' span (``scatter_point``), far below
+    any interval. A chaotic model's objective jitters from point to point by its own scatter, so a search on
+    single runs finds the jitter's minima (the static/kinetic twins: gamma flat from 5 to 40 s/m); the mean's
+    scatter falls as 1 / sqrt(size) and its valley has its minimum where the parameters are."""
+
+    def __init__(self, sp, lo, hi, size=ENSEMBLE):
+        self.sp, self.lo, self.hi, self.size, self.cache = sp, lo, hi, size, {}
+
+    def res(self, points):
+        new = {}
+        for xf in points:
+            if _point_key(xf) not in self.cache:
+                new.setdefault(_point_key(xf), xf)
+        if new:
+            got = yield from self.sp.res([scatter_point(xf, self.lo, self.hi, k) for xf in new.values()
+                                          for k in range(self.size)])
+            for i, key in enumerate(new):
+                self.cache[key] = np.mean(got[i * self.size:(i + 1) * self.size], axis=0)
+        return [self.cache[_point_key(xf)] for xf in points]
+
+
+def ensemble_scatter(scatter, size):
+    """The scatter of a fit to the mean of ``size`` runs: what a right model's mean misses a record by beyond its
+    noise (the record's own realisation, var s^2 / 2, plus the mean's, s^2 / (2 size): nrmse), and how far two
+    such means part (s / sqrt(size): ``rerun``, what ``consistent`` allows); s, the single runs' scatter (two
+    runs part by it), kept as ``single``."""
+    s = scatter["nrmse"]
+    return dict(scatter, nrmse=s * math.sqrt(0.5 * (1 + 1 / size)), rerun=s / math.sqrt(size), single=s,
+                ensemble=size)
+
+
 def profiled(fit, floor):
     """A taken fit of an effect with a valley parameter (``effects.Effect.profile``: static/kinetic friction's
     gamma, along which mu_s and mu_k trade off), continued as a generator like ``calibration``: the model's
@@ -970,7 +1005,10 @@ def profiled(fit, floor):
     the floor with that scatter (the search stopped short in the valley), or the scatter outweighs the
     likelihood ``band`` of a local interval (then the Jacobian's interval says nothing: the fit's misfit
     changes less across it than a re-run's), the ``profile`` over ``profile_grid`` and a ``refine`` from its
-    best point, taken if it fits better. Returns the fit with scatter, profile (or None) and its evaluations."""
+    best point, taken if it fits better. In the second case the model is chaotic on this record's scale: the
+    profile and the refinement then fit the mean of ENSEMBLE runs per point (``_Ensemble``), and the fit keeps
+    that mean's residual and scatter (``ensemble_scatter``). Returns the fit with scatter, profile (or None)
+    and its evaluations."""
     free, names = fit["free"], fit["names"]
     sp = _Space(names, fit["keys"], fit["lo"], free)
     lo_f, hi_f = fit["lo"][free], fit["hi"][free]
@@ -988,17 +1026,22 @@ def profiled(fit, floor):
     r = fit["residual"]
     n_eff = _n_eff(r, floor)[0]
     out = dict(fit, scatter=(yield from scatter_at(x)), profile=None)
-    if j and (misfit(r, n_eff, with_scatter(floor, out["scatter"]))["significant"]
-              or out["scatter"]["nrmse"] ** 2 > band(gap(r), n_eff)):
+    chaotic = out["scatter"]["nrmse"] ** 2 > band(gap(r), n_eff)
+    if j and (chaotic or misfit(r, n_eff, with_scatter(floor, out["scatter"]))["significant"]):
+        ev = _Ensemble(sp, lo_f, hi_f) if chaotic else sp
+        if chaotic:         # the fit itself as a mean: what the profile's points are compared with
+            r = (yield from ev.res([x]))[0]
+            out.update(residual=r, scatter=ensemble_scatter(out["scatter"], ev.size))
         grid = profile_grid(lo_f[j[0]], hi_f[j[0]])
-        xs = yield from profile(sp.res, x, j[0], grid, new, lo_f, hi_f, half)
+        xs = yield from profile(ev.res, x, j[0], grid, new, lo_f, hi_f, half)
         out["profile"] = dict(param=keys[j[0]][1].name, grid=[float(g) for g in grid],
-                              points=[sp.values(xp) for xp in xs], gaps=[gap(sp.cache[_point_key(xp)]) for xp in xs])
-        x2, J2 = yield from refine(sp.res, xs[int(np.argmin([_sse(sp.cache[_point_key(xp)]) for xp in xs]))], lo_f,
+                              points=[sp.values(xp) for xp in xs], gaps=[gap(ev.cache[_point_key(xp)]) for xp in xs])
+        x2, J2 = yield from refine(ev.res, xs[int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))], lo_f,
                                    hi_f, half)
-        if _sse(sp.cache[_point_key(x2)]) < _sse(r):
-            out.update(values=sp.values(x2), residual=sp.cache[_point_key(x2)], jac=J2,
-                       scatter=(yield from scatter_at(x2)))
+        if _sse(ev.cache[_point_key(x2)]) < _sse(r):
+            s2 = yield from scatter_at(x2)
+            out.update(values=sp.values(x2), residual=ev.cache[_point_key(x2)], jac=J2,
+                       scatter=ensemble_scatter(s2, ev.size) if chaotic else s2)
     out["evaluations"] = fit["evaluations"] + len(sp.cache) - 1
     return out
 
@@ -1206,8 +1249,8 @@ def band(best, n_eff):
 def consistent(gaps, best, n_eff, scatter=None):
     """Which of ``gaps`` fit as well as the best fit's ``best``: gap^2 within its ``band``, plus the model's own
     scatter^2, the misfit a re-run of the same parameters adds (stick-slip: a difference below it is no
-    evidence)."""
-    lim = best ** 2 + band(best, n_eff) + (scatter["nrmse"] ** 2 if scatter else 0.0)
+    evidence; of a fit to a mean of runs, how far two such means part: ``ensemble_scatter``'s rerun)."""
+    lim = best ** 2 + band(best, n_eff) + (scatter.get("rerun", scatter["nrmse"]) ** 2 if scatter else 0.0)
     return [g * g <= lim for g in gaps]
 
 
@@ -1276,9 +1319,9 @@ def model_scatter(prob, fit):
     return scatter_from(fit["residual"], prob.residual(variant_of(prob.exp.base, sp.values(moved))))
 
 
-def scatter_point(x, lo, hi):
-    """x moved by SCATTER_REL of the bounds' span, into the bounds."""
-    return np.where(x < hi, x + SCATTER_REL * (hi - lo), x - SCATTER_REL * (hi - lo))
+def scatter_point(x, lo, hi, k=1):
+    """x moved by k SCATTER_REL of the bounds' span, into the bounds."""
+    return np.where(x < hi, x + k * SCATTER_REL * (hi - lo), x - k * SCATTER_REL * (hi - lo))
 
 
 def scatter_from(r, r_moved):
@@ -1649,7 +1692,11 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         model_scatter=scatter, profile=profiled_report,
         scatter=(f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but "
                  f"within the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their "
-                 f"bounds part by {scatter['nrmse']:.4f} (stick-slip is chaotic), so this is not a missing effect; "
+                 f"bounds part by {scatter.get('single', scatter['nrmse']):.4f} (stick-slip is chaotic), so this is "
+                 f"not a missing effect; "
+                 + (f"the fit is to the mean of {scatter['ensemble']} such runs per point, whose own scatter is "
+                    f"{scatter['nrmse']:.4f} against this record; " if scatter.get("ensemble") else "")
+                 + 
                  + ("the intervals come from the profile below" if fit.get("profile") else
                     "parameters that move the fit by less than that are not told apart by this record, whatever "
                     "their intervals say")) if "noise_only" in left and not left["significant"] else None,
@@ -1829,9 +1876,11 @@ def report_markdown(r, figures=()):
                "spectrum": "the channels' content from {:g} to {:g} Hz, above the comfort band, as white noise "
                            "through the sensor low-pass; an upper bound".format(*fl.get("band_hz", (0, 0)))}
         own = r.get("model_scatter") if "noise_only" in mf else None
+        mean = (f"; the fit is to the mean of {own['ensemble']} such runs per point, {own['nrmse']:.4f} against the "
+                f"record" if own and own.get("ensemble") else "")
         left = (f"misfit left {mf['noise_only']['ratio']:.2f} x the floor; the model's own scatter at the fit "
-                f"{own['nrmse']:.4f} (runs whose parameters differ by {own['rel']:g} of their bounds), with it "
-                f"{mf['ratio']:.2f} x" if own else f"misfit left {mf['ratio']:.2f} x the floor")
+                f"{own.get('single', own['nrmse']):.4f} (runs whose parameters differ by {own['rel']:g} of their "
+                f"bounds){mean}, with it {mf['ratio']:.2f} x" if own else f"misfit left {mf['ratio']:.2f} x the floor")
         lines += [(f"Noise floor {fl['nrmse']:.4f} ({fl['method']}: " + how[fl["method"]]
                    + f", {fl['dof']} degrees of freedom, {fl['dof_eff']:.0f} effective); {left} "
                    f"({'significant' if mf['significant'] else 'not significant'}, "

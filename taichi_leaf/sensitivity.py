@@ -92,6 +92,8 @@ def _t_weighted(sig):
 
 T_DEFINITIONS = {"body_axle": _t_eq4, "seat_axle": _t_seat, "lowpass_20hz": _t_lowpass, "wk_weighted": _t_weighted}
 
+MESHES = ("study", "file", "width3")
+
 
 def mesh_of(name, spring, mesh):
     """The study._loaded mesh (ROAD_MESH keys) of a ``mesh`` level: study (``mesh``), file (the spring file's
@@ -104,7 +106,6 @@ def mesh_of(name, spring, mesh):
     return dict(mesh, across_width=3)
 
 
-MESHES = ("study", "file", "width3")
 # stages.preload's contact defaults (tests/test_sensitivity.py checks them against its signature)
 DAMPING_PERCENT, PENALTY_SCALE = 10.0, 0.1
 

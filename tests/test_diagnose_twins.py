@@ -515,6 +515,58 @@ def test_a_fit_left_above_the_floor_profiles_its_valley_parameter_and_finds_the_
     assert len(exact.asked) == plain["evaluations"] + 1 == fit["evaluations"]
 
 
+class _ChaoticValley(_ScatterProblem):
+    """A smooth valley with its minimum at mu_s 0.3, mu_k 0.1, gamma 30 s/m, plus a jitter of RMS sigma that is
+    a new draw at points 1e-9 of the bounds apart, as stick-slip's runs are: sines whose phases turn by 1 to 100
+    rad per SCATTER_REL of the parameters (round-off in them moves a phase by < 1e-5 rad)."""
+
+    def __init__(self, sigma, n=4000):
+        super().__init__(sigma, n)
+        rng = np.random.default_rng(3)
+        self.w, self.phi = rng.uniform(1.0, 100.0, n), rng.uniform(0.0, 2 * np.pi, n)
+
+    def smooth(self, f):
+        return ((f.mu_s - 0.3) * np.cos(5 * self.t) + 0.5 * (f.mu_k - 0.1) * self.t
+                + 0.02 * (1 - math.exp(-((f.gamma - 30.0) / 20.0) ** 2)) * np.sin(3 * self.t))
+
+    def residual(self, v):
+        f = v.friction
+        self.asked.append((f.mu_s, f.mu_k, f.gamma))
+        u = (f.mu_s + f.mu_k + f.gamma / 200.0) / dg.SCATTER_REL
+        return self.smooth(f) + self.sigma * math.sqrt(2) * np.sin(self.w * u + self.phi)
+
+
+def test_a_chaotic_model_is_profiled_on_the_mean_of_an_ensemble_of_runs():
+    """profiled on a model whose runs part by more than a local interval allows (scatter^2 > band): the profile
+    and the refinement fit the mean of ENSEMBLE runs per point, moved by k SCATTER_REL of the bounds. The fit's
+    residual is exactly that mean at its point; its jitter is sigma / sqrt(4) (4,000 samples: ~2 % sampling
+    error, tolerance 15 %); the fit keeps the single runs' scatter (sqrt(2) sigma, 10 %), the mean's against a
+    record sqrt((1 + 1/4) / 2) of it and two means' parting, the rerun, 1/2 of it. A smooth model is never
+    averaged (the valley test above)."""
+    from taichi_leaf import effects as fx
+
+    sigma = 0.002
+    prob = _ChaoticValley(sigma)
+    bounds = {"static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)}}
+    floor = dict(nrmse=sigma, dof=4000, dof_eff=4000.0, method="repeats", rho=0.0)
+    fit = dg.calibrate(prob, ["static_kinetic_friction"], bounds, floor=floor)
+    sc = fit["scatter"]
+    assert sc["ensemble"] == dg.ENSEMBLE == 4 and fit["profile"] is not None
+    assert abs(sc["single"] / (math.sqrt(2) * sigma) - 1) < 0.10
+    assert sc["nrmse"] == pytest.approx(sc["single"] * math.sqrt(0.5 * 1.25), rel=1e-12)
+    assert sc["rerun"] == pytest.approx(sc["single"] / 2, rel=1e-12)
+    keys = [("static_kinetic_friction", p) for p in fx.effect("static_kinetic_friction").params]
+    x = np.array([fit["values"][n][p.name] for n, p in keys])
+    lo, hi = np.zeros(3), np.array([1.0, 1.0, 200.0])
+    members = [dg.scatter_point(x, lo, hi, k) for k in range(4)]
+    assert len({tuple(m) for m in members}) == 4
+    runs = [prob.residual(dg.variant_of(prob.exp.base, {"static_kinetic_friction": dict(zip(("mu_s", "mu_k", "gamma"), m))}))
+            for m in members]
+    assert np.allclose(fit["residual"], np.mean(runs, axis=0), rtol=0, atol=1e-15)
+    f = dg.variant_of(prob.exp.base, fit["values"]).friction
+    assert abs(dg.gap(fit["residual"] - prob.smooth(f)) / (sigma / 2) - 1) < 0.15
+
+
 def test_the_run_to_narrow_a_profiled_parameter_tells_its_intervals_ends_apart(tmp_path):
     """profile_ends: the profile's optima at the lowest and highest of its values inside gamma's interval (what
     a run must tell apart to narrow it), none with one value in it; the report's Markdown proposes the design's
