@@ -2,18 +2,25 @@
 given stand runs (two repeats, noise 0.2 %, seed 21, as benchmarks/diagnose_twins.py), then the gap at the
 truth, at the truth with mu_s moved by 1e-9, 2e-9, 3e-9 (the model's own scatter: stick-slip is chaotic), and
 the profile along gamma (mu_s and mu_k calibrated at each value, ``diagnose.calibrate`` with gamma pinned).
-README "Diagnosis": the valley table and the experiments tried for the static/kinetic check.
+With ``--ensemble R`` every point is the mean of R runs whose parameters are moved by k SCATTER_REL of their
+bounds (k = 0 .. R - 1), as ``diagnose.profiled`` fits a chaotic model (``diagnose._Ensemble``); a gamma of 0
+calibrates all three parameters. README "Diagnosis": the valley tables and the experiments tried for the
+static/kinetic check.
 
     PYTHONPATH=. python benchmarks/diagnose_profile.py                         # the twin's 1 mm and 0.3 mm at 40 Hz
     PYTHONPATH=. python benchmarks/diagnose_profile.py --runs 3:40 1:40        # amplitude mm:frequency Hz ...
     PYTHONPATH=. python benchmarks/diagnose_profile.py --gammas 10 30 90 --hidden 0.32 0.12 30
+    PYTHONPATH=. python benchmarks/diagnose_profile.py --ensemble 4 --gammas 0 10 30 80
 """
 
 import argparse
 import copy
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 import taichi_leaf
 from taichi_leaf import diagnose as dg
@@ -27,7 +34,9 @@ def main():
     ap.add_argument("--runs", nargs="+", default=["1:40", "0.3:40"], help="stand runs, amplitude mm:frequency Hz "
                     "(offset = amplitude)")
     ap.add_argument("--hidden", nargs=3, type=float, default=[0.32, 0.12, 30.0], metavar=("MU_S", "MU_K", "GAMMA"))
-    ap.add_argument("--gammas", nargs="+", type=float, default=[5, 10, 20, 40, 80, 160])
+    ap.add_argument("--gammas", nargs="+", type=float, default=[5, 10, 20, 40, 80, 160],
+                    help="gamma values of the profile (s/m); 0: gamma calibrated too")
+    ap.add_argument("--ensemble", type=int, default=1, help="runs whose mean each point is")
     args = ap.parse_args()
     taichi_leaf.init(arch="cpu")
     runs = []
@@ -40,22 +49,41 @@ def main():
                               {"static_kinetic_friction": truth}, noise=0.002, seed=21, models=models, runs=runs,
                               repeats=2)
     exp = dg.load_experiment(folder)
-    prob = dg.problem(exp, models)
+    prob = Mean(dg.problem(exp, models), exp.bounds["static_kinetic_friction"], args.ensemble)
 
     def gap(**v):
         return dg.gap(prob.residual(dg.variant_of(exp.base, {"static_kinetic_friction": dict(truth, **v)})))
 
-    print(f"runs {args.runs}; hidden {truth}; noise floor {dg.noise_floor(prob)['nrmse']:.5f}")
-    print(f"gap at the truth {gap():.5f}; mu_s + 1e-9, 2e-9, 3e-9: "
-          + ", ".join(f"{gap(mu_s=truth['mu_s'] + e):.5f}" for e in (1e-9, 2e-9, 3e-9)))
+    print(f"runs {args.runs}; hidden {truth}; noise floor {dg.noise_floor(prob.prob)['nrmse']:.5f}; "
+          f"means of {args.ensemble} run(s)")
+    print(f"gap at the truth {gap():.5f}; mu_s + 1e-8, 2e-8, 3e-8: "
+          + ", ".join(f"{gap(mu_s=truth['mu_s'] + e):.5f}" for e in (1e-8, 2e-8, 3e-8)))
     print("| gamma (s/m) | mu_s | mu_k | gap | points |\n|---|---|---|---|---|")
     for g in args.gammas:
         b = copy.deepcopy(exp.bounds)
-        b["static_kinetic_friction"]["gamma"] = (g, g)
+        if g > 0:
+            b["static_kinetic_friction"]["gamma"] = (g, g)
         fit = dg.calibrate(prob, ["static_kinetic_friction"], b)
         v = fit["values"]["static_kinetic_friction"]
-        print(f"| {g:g} | {v['mu_s']:.4f} | {v['mu_k']:.4f} | {dg.gap(fit['residual']):.5f} | {fit['evaluations']} |",
-              flush=True)
+        print(f"| {v['gamma']:.4g}{'' if g > 0 else ' (calibrated)'} | {v['mu_s']:.4f} ({100 * (v['mu_s'] / truth['mu_s'] - 1):+.1f} %) "
+              f"| {v['mu_k']:.4f} ({100 * (v['mu_k'] / truth['mu_k'] - 1):+.1f} %) | {dg.gap(fit['residual']):.5f} | "
+              f"{fit['evaluations']} |", flush=True)
+
+
+class Mean:
+    """A Problem whose residual is that of the mean of ``size`` runs, their static/kinetic parameters moved by
+    k SCATTER_REL of the ``bounds``' spans (as ``diagnose._Ensemble``); size 1: the problem itself."""
+
+    def __init__(self, prob, bounds, size):
+        self.prob, self.exp, self.size = prob, prob.exp, size
+        self.span = {k: hi - lo for k, (lo, hi) in bounds.items()}
+
+    def residual(self, variant, holdout=False):
+        f = variant.friction
+        runs = [self.prob.residual(replace(variant, friction=replace(
+            f, **{k: getattr(f, k) + i * dg.SCATTER_REL * self.span[k] for k in ("mu_s", "mu_k", "gamma")})), holdout)
+            for i in range(self.size)]
+        return np.mean(runs, axis=0)
 
 
 if __name__ == "__main__":

@@ -321,13 +321,16 @@ def write(out_rows, out, note):
     change would need, from the baseline's body RMS change)."""
     from .study_stats import write_csv
 
+    def text(v):
+        return v if isinstance(v, str) else f"{v:g}"
+
     out = Path(out)
-    write_csv(out / "sensitivity.csv", COLUMNS, [dict(r, level=str(r["level"]), baseline_level=str(r["baseline_level"]))
+    write_csv(out / "sensitivity.csv", COLUMNS, [dict(r, level=text(r["level"]), baseline_level=text(r["baseline_level"]))
                                                   for r in out_rows])
-    cell = {(r["factor"], str(r["level"]), r["road_class"], r["metric"]): r for r in out_rows}
+    cell = {(r["factor"], text(r["level"]), r["road_class"], r["metric"]): r for r in out_rows}
     lines = [note, "", "| factor | level (baseline) | class | A(8) % | effect pp | T % | effect pp | RMS axle % | "
              "RMS body % | RMS seat % |", "|---|---|---|---|---|---|---|---|---|---|"]
-    seen = list(dict.fromkeys((r["factor"], str(r["level"]), str(r["baseline_level"]), r["unit"], r["road_class"])
+    seen = list(dict.fromkeys((r["factor"], text(r["level"]), text(r["baseline_level"]), r["unit"], r["road_class"])
                               for r in out_rows))
 
     def fmt(f, lv, c, m, key="difference_percent"):

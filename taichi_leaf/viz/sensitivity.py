@@ -47,7 +47,8 @@ def tornado_figure(folder, out=None):
                     err = [[e - lo], [hi - e]] if np.isfinite(lo) else None
                     ax.barh(y + off, e, 0.8 / max(len(levels), 1), color=f"C{k}", alpha=0.7, xerr=err,
                             error_kw=dict(lw=0.8, capsize=2))
-                    ax.annotate(_label(r), (e, y + off), fontsize="x-small", va="center",
+                    at = e if err is None else (hi if e >= 0 else lo)      # the label beyond the error bar
+                    ax.annotate(_label(r), (at, y + off), fontsize="x-small", va="center",
                                 ha="left" if e >= 0 else "right", xytext=(3 if e >= 0 else -3, 0),
                                 textcoords="offset points")
             ax.axvline(0, color="k", lw=0.8)
