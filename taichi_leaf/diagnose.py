@@ -1696,7 +1696,6 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
                  f"not a missing effect; "
                  + (f"the fit is to the mean of {scatter['ensemble']} such runs per point, whose own scatter is "
                     f"{scatter['nrmse']:.4f} against this record; " if scatter.get("ensemble") else "")
-                 + 
                  + ("the intervals come from the profile below" if fit.get("profile") else
                     "parameters that move the fit by less than that are not told apart by this record, whatever "
                     "their intervals say")) if "noise_only" in left and not left["significant"] else None,
