@@ -1690,15 +1690,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
                  f"noise floor{with_own} (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
         model_scatter=scatter, profile=profiled_report,
-        scatter=(f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but "
-                 f"within the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their "
-                 f"bounds part by {scatter.get('single', scatter['nrmse']):.4f} (stick-slip is chaotic), so this is "
-                 f"not a missing effect; "
-                 + (f"the fit is to the mean of {scatter['ensemble']} such runs per point, whose own scatter is "
-                    f"{scatter['nrmse']:.4f} against this record; " if scatter.get("ensemble") else "")
-                 + ("the intervals come from the profile below" if fit.get("profile") else
-                    "parameters that move the fit by less than that are not told apart by this record, whatever "
-                    "their intervals say")) if "noise_only" in left and not left["significant"] else None,
+        scatter=scatter_sentence(left, scatter, bool(fit.get("profile"))),
         indistinct=indistinct, start_transient=transient,
         transient=(f"the misfit falls along the calibration window (first quarter {transient['first_quarter']:.4f}, last "
                    f"{transient['last_quarter']:.4f}: {transient['ratio']:.1f} x, significant above "
@@ -1809,6 +1801,22 @@ def write_report(report, out, comparison):
     write_json(out / "report.json", report)
     (out / "report.md").write_text(report_markdown(report, [Path(p).name for p in figs]))
     return out
+
+
+def scatter_sentence(left, scatter, profiled):
+    """The report's words where the misfit ``left`` is above the noise floor but within it and the model's own
+    ``scatter`` (None otherwise): not a missing effect; with a fit to a mean of runs (``ensemble_scatter``),
+    that mean's scatter too; where the intervals come from (the ``profiled`` ones, or a caution)."""
+    if "noise_only" not in left or left["significant"]:
+        return None
+    mean = (f"the fit is to the mean of {scatter['ensemble']} such runs per point, whose own scatter is "
+            f"{scatter['nrmse']:.4f} against this record; " if scatter.get("ensemble") else "")
+    where = ("the intervals come from the profile below" if profiled else "parameters that move the fit by less "
+             "than that are not told apart by this record, whatever their intervals say")
+    return (f"the misfit left, {left['gap']:.4f}, is {left['noise_only']['ratio']:.1f} x the noise floor but within "
+            f"the model's own scatter: runs whose parameters differ by {scatter['rel']:g} of their bounds part by "
+            f"{scatter.get('single', scatter['nrmse']):.4f} (stick-slip is chaotic), so this is not a missing effect; "
+            + mean + where)
 
 
 def _profile_report(fit, n_eff):

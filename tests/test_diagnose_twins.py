@@ -567,6 +567,22 @@ def test_a_chaotic_model_is_profiled_on_the_mean_of_an_ensemble_of_runs():
     assert abs(dg.gap(fit["residual"] - prob.smooth(f)) / (sigma / 2) - 1) < 0.15
 
 
+def test_the_reports_scatter_sentence_names_the_single_runs_and_the_means_scatter():
+    """scatter_sentence: none where the misfit is significant or the floor alone explains it; else the single
+    runs' parting, and for a fit to a mean of runs that mean's scatter and size."""
+    left = dict(gap=0.0018, significant=False, noise_only=dict(ratio=1.36))
+    one = dict(nrmse=0.0014, rel=1e-9, dof_eff=100.0)
+    text = dg.scatter_sentence(left, one, True)
+    assert "part by 0.0014 (stick-slip is chaotic)" in text and "1.4 x the noise floor" in text
+    assert text.endswith("the intervals come from the profile below") and "mean of" not in text
+    mean = dg.ensemble_scatter(one, 4)
+    text = dg.scatter_sentence(left, mean, False)
+    assert "part by 0.0014" in text and f"mean of 4 such runs per point, whose own scatter is {mean['nrmse']:.4f}" in text
+    assert text.endswith("whatever their intervals say")
+    assert dg.scatter_sentence(dict(left, significant=True), one, True) is None
+    assert dg.scatter_sentence(dict(gap=0.0013, significant=False), one, True) is None
+
+
 def test_the_run_to_narrow_a_profiled_parameter_tells_its_intervals_ends_apart(tmp_path):
     """profile_ends: the profile's optima at the lowest and highest of its values inside gamma's interval (what
     a run must tell apart to narrow it), none with one value in it; the report's Markdown proposes the design's
