@@ -33,6 +33,10 @@ DESIGN = "[diagnose.design]\namplitudes = [0.0003, 0.001, 0.003]\nfrequencies = 
 TWINS = {   # name: (hidden effects, stand runs (None: the file's), candidates)
     "static_kinetic": ({"static_kinetic_friction": {"mu_s": 0.32, "mu_k": 0.12, "gamma": 30.0}}, TWO_AMPLITUDES,
                        ["interleaf_friction", "static_kinetic_friction"]),
+    # the first twin again with the run its diagnosis proposes added (3 mm at 40 Hz): the workflow's next step
+    "static_kinetic_next": ({"static_kinetic_friction": {"mu_s": 0.32, "mu_k": 0.12, "gamma": 30.0}},
+                            TWO_AMPLITUDES + [dict(amplitude=0.003, frequency=40.0, offset=0.003)],
+                            ["interleaf_friction", "static_kinetic_friction"]),
     "static_kinetic_2": ({"static_kinetic_friction": {"mu_s": 0.45, "mu_k": 0.25, "gamma": 80.0}}, TWO_AMPLITUDES,
                          ["interleaf_friction", "static_kinetic_friction"]),
     "friction_clearance": ({"interleaf_friction": {"mu": 0.3}, "leaf_clearance": {"clearance": 0.0015}}, None,
