@@ -1690,7 +1690,7 @@ def diagnose(measured, out=None, models=None, progress=_say, jobs=1):
         missing=(f"an effect is still missing: the misfit left, {left['gap']:.4f}, is {left['ratio']:.1f} x the "
                  f"noise floor{with_own} (significant above {left['critical_ratio']:.2f} x)") if left["significant"] else None,
         model_scatter=scatter, profile=profiled_report,
-        scatter=scatter_sentence(left, scatter, bool(fit.get("profile"))),
+        scatter=scatter_sentence(left, scatter, profiled_report is not None),
         indistinct=indistinct, start_transient=transient,
         transient=(f"the misfit falls along the calibration window (first quarter {transient['first_quarter']:.4f}, last "
                    f"{transient['last_quarter']:.4f}: {transient['ratio']:.1f} x, significant above "
