@@ -1004,7 +1004,7 @@ def profiled(fit, floor):
     own scatter at the fit (``scatter_from``: one run SCATTER_REL away); where the misfit is significant above
     the floor with that scatter (the search stopped short in the valley), or the scatter outweighs the
     likelihood ``band`` of a local interval (then the Jacobian's interval says nothing: the fit's misfit
-    changes less across it than a re-run's), the ``profile`` over ``profile_grid`` and a ``refine`` from its
+    changes less across it than a re-run's), the ``profile`` over ``profile_grid`` (then also at the ``profile_midpoints`` about its best value) and a ``refine`` from its
     best point, taken if it fits better. In the second case the model is chaotic on this record's scale: the
     profile and the refinement then fit the mean of ENSEMBLE runs per point (``_Ensemble``), and the fit keeps
     that mean's residual and scatter (``ensemble_scatter``). Returns the fit with scatter, profile (or None)
@@ -1034,6 +1034,9 @@ def profiled(fit, floor):
             out.update(residual=r, scatter=ensemble_scatter(out["scatter"], ev.size))
         grid = profile_grid(lo_f[j[0]], hi_f[j[0]])
         xs = yield from profile(ev.res, x, j[0], grid, new, lo_f, hi_f, half)
+        best = int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))
+        done, grid = dict(zip(grid, xs)), np.union1d(grid, profile_midpoints(grid, best))
+        xs = yield from profile(ev.res, x, j[0], grid, new, lo_f, hi_f, half, done)
         out["profile"] = dict(param=keys[j[0]][1].name, grid=[float(g) for g in grid],
                               points=[sp.values(xp) for xp in xs], gaps=[gap(ev.cache[_point_key(xp)]) for xp in xs])
         x2, J2 = yield from refine(ev.res, xs[int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))], lo_f,
@@ -1069,14 +1072,23 @@ def profile_grid(lo, hi, n=PROFILE_POINTS):
     return np.geomspace(lo, hi, n) if lo > 0 else hi * 4.0 ** -np.arange(n - 1, -1, -1)
 
 
-def profile(res, x, j, grid, new, lo, hi, half):
+def profile_midpoints(grid, k):
+    """The geometric midpoints between ``grid``'s value k (the profile's best) and its neighbours: the profile
+    there at twice the resolution, where a minimum between two coarse values would otherwise be read as the
+    nearer one (the static/kinetic twin: gamma 30 s/m between 12.5 and 50)."""
+    return [math.sqrt(grid[m] * grid[k]) for m in (k - 1, k + 1) if 0 <= m < len(grid)]
+
+
+def profile(res, x, j, grid, new, lo, hi, half, done=None):
     """The profile along parameter j of the free ones (a generator as ``refine``): at every value of ``grid``
-    the other parameters searched (``search``: from x, from the optimum at the neighbouring value done before
+    the other parameters searched (``search``: from x, from the optima at the neighbouring values done before
     and a design over the new ones) with j held there, the values taken outwards from x's (so the search
-    follows the valley). Returns the optimum at each value of ``grid`` (full vectors)."""
+    follows the valley); ``done``: {value: optimum} of values profiled before. Returns the optimum at each
+    value of ``grid`` (full vectors)."""
     keep = np.arange(len(x)) != j
-    out = {}
-    for k in sorted(range(len(grid)), key=lambda k: abs(math.log((grid[k] + 1e-300) / (x[j] + 1e-300)))):
+    out = {k: done[g] for k, g in enumerate(grid) if done and g in done}
+    for k in sorted(set(range(len(grid))) - set(out),
+                    key=lambda k: abs(math.log((grid[k] + 1e-300) / (x[j] + 1e-300)))):
         g = grid[k]
         def embed(y, g=g):
             z = np.array(x, float)

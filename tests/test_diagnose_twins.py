@@ -485,9 +485,11 @@ class _ValleyProblem(_ScatterProblem):
 def test_a_fit_left_above_the_floor_profiles_its_valley_parameter_and_finds_the_well():
     """calibration with a noise floor: the design and refinement stop on the flat part (misfit ~25 x the floor,
     checked without a floor), the scatter is nil (a smooth model), so gamma is profiled over 3.125, 12.5, 50,
-    200 s/m with mu_s, mu_k searched at each: the well's value fits to the noise and the refinement from it ends
-    at the optimum (mu to 1e-3, gamma to 0.5 s/m); gamma's interval reaches out to the profile's neighbours it
-    rejects, and mu_s's covers its optima at the profile's values in there (the flat part's term biases them).
+    200 s/m with mu_s, mu_k searched at each, then at the geometric midpoints about the best, 6.25 and 25: the
+    well's value fits to the noise and the refinement from it ends at the optimum (mu to 1e-3, gamma to 0.5
+    s/m); gamma's interval reaches out to the profile's neighbours it rejects (the midpoints: the well's gap
+    there is ~45 x the noise), and mu_s's covers its optima at the profile's values in there (the flat part's
+    term biases them).
     Where the first fit is within the floor, one run more measures the scatter (gamma is a valley parameter):
     nil, so no profile."""
     sigma = 0.001
@@ -501,11 +503,12 @@ def test_a_fit_left_above_the_floor_profiles_its_valley_parameter_and_finds_the_
     assert abs(v["mu_s"] - 0.3) < 1e-3 and abs(v["mu_k"] - 0.1) < 1e-3 and abs(v["gamma"] - 12.5) < 0.5
     assert fit["scatter"]["nrmse"] < 1e-8 and dg.gap(fit["residual"]) < 1.01 * sigma
     prof = fit["profile"]
-    assert prof["param"] == "gamma" and prof["grid"] == [3.125, 12.5, 50.0, 200.0]
-    assert int(np.argmin(prof["gaps"])) == 1 and prof["gaps"][1] < 1.01 * sigma
+    assert prof["param"] == "gamma" and prof["grid"] == [3.125, 6.25, 12.5, 25.0, 50.0, 200.0]
+    assert int(np.argmin(prof["gaps"])) == 2 and prof["gaps"][2] < 1.01 * sigma
     ints, ident = dg.intervals(fit, 4000.0)
-    assert ints["gamma"] == (3.125, 50.0) and ident["gamma"]
-    along = [pt["static_kinetic_friction"]["mu_s"] for pt in prof["points"][:3]]    # gamma 3.125 to 50
+    assert ints["gamma"] == (6.25, 25.0) and ident["gamma"]
+    assert dg.profile_midpoints([3.125, 12.5, 50.0, 200.0], 0) == [6.25]     # a best at the end: one side
+    along = [pt["static_kinetic_friction"]["mu_s"] for pt in prof["points"][1:4]]    # gamma 6.25 to 25
     assert ints["mu_s"][0] == pytest.approx(min(along + [ints["mu_s"][0]])) and ints["mu_s"][0] < 0.3
     assert ints["mu_s"][1] == pytest.approx(max(along)) and ints["mu_s"][1] > 0.3
 
