@@ -1,6 +1,6 @@
 """The static/kinetic twin's valley, measured: a twin record of hidden static/kinetic friction made with the
 given stand runs (two repeats, noise 0.2 %, seed 21, as benchmarks/diagnose_twins.py), then the gap at the
-truth, at the truth with mu_s moved by 1e-9, 2e-9, 3e-9 (the model's own scatter: stick-slip is chaotic), and
+truth, at the truth with mu_s moved by 1e-8, 2e-8, 3e-8 (the model's own scatter: stick-slip is chaotic), and
 the profile along gamma (mu_s and mu_k calibrated at each value, ``diagnose.calibrate`` with gamma pinned).
 With ``--ensemble R`` every point is the mean of R runs whose parameters are moved by k SCATTER_REL of their
 bounds (k = 0 .. R - 1), as ``diagnose.profiled`` fits a chaotic model (``diagnose._Ensemble``); a gamma of 0
@@ -70,18 +70,23 @@ def main():
               f"{fit['evaluations']} |", flush=True)
 
 
+KEYS = ("mu_s", "mu_k", "gamma")
+
+
 class Mean:
     """A Problem whose residual is that of the mean of ``size`` runs, their static/kinetic parameters moved by
-    k SCATTER_REL of the ``bounds``' spans (as ``diagnose._Ensemble``); size 1: the problem itself."""
+    k SCATTER_REL of the ``bounds``' spans (``diagnose.scatter_point``, as ``diagnose._Ensemble``); size 1: the
+    problem itself."""
 
     def __init__(self, prob, bounds, size):
         self.prob, self.exp, self.size = prob, prob.exp, size
-        self.span = {k: hi - lo for k, (lo, hi) in bounds.items()}
+        self.lo, self.hi = (np.array([bounds[k][i] for k in KEYS], float) for i in (0, 1))
 
     def residual(self, variant, holdout=False):
         f = variant.friction
+        x = np.array([getattr(f, k) for k in KEYS])
         runs = [self.prob.residual(replace(variant, friction=replace(
-            f, **{k: getattr(f, k) + i * dg.SCATTER_REL * self.span[k] for k in ("mu_s", "mu_k", "gamma")})), holdout)
+            f, **dict(zip(KEYS, map(float, dg.scatter_point(x, self.lo, self.hi, i)))))), holdout)
             for i in range(self.size)]
         return np.mean(runs, axis=0)
 

@@ -881,6 +881,15 @@ def gap(r):
     return float(np.sqrt(np.mean(r * r)))
 
 
+def _uncached(cache, points):
+    """{key: point} of the ``points`` not in ``cache`` (by ``_point_key``), each once, in their order."""
+    new = {}
+    for xf in points:
+        if _point_key(xf) not in cache:
+            new.setdefault(_point_key(xf), xf)
+    return new
+
+
 class _Space:
     """A calibration's free parameters: vectors to effect values {name: {param: value}} and back, and their
     residuals asked for in batches (``res``, a generator as ``calibration``: each point once)."""
@@ -901,10 +910,7 @@ class _Space:
 
     def res(self, points):
         """The residuals of ``points`` (free parameters): the new ones asked for in one batch."""
-        new = {}
-        for xf in points:
-            if _point_key(xf) not in self.cache:
-                new.setdefault(_point_key(xf), xf)
+        new = _uncached(self.cache, points)
         if new:
             got = yield [self.values(xf) for xf in new.values()]
             self.cache.update(zip(new, got))
@@ -976,10 +982,7 @@ class _Ensemble:
         self.sp, self.lo, self.hi, self.size, self.cache = sp, lo, hi, size, {}
 
     def res(self, points):
-        new = {}
-        for xf in points:
-            if _point_key(xf) not in self.cache:
-                new.setdefault(_point_key(xf), xf)
+        new = _uncached(self.cache, points)
         if new:
             got = yield from self.sp.res([scatter_point(xf, self.lo, self.hi, k) for xf in new.values()
                                           for k in range(self.size)])
