@@ -2,10 +2,10 @@
 elements, contact forces, contact search, rigid bodies and nodes (``taichi_leaf.profile.step_profile``), and
 the whole step with the road run's trace rows and without them (rows every 1e8 steps).
 
-    PYTHONPATH=. python benchmarks/road_step_profile.py [--friction dry_clean] [--repeats 7]
+    PYTHONPATH=. python benchmarks/road_step_profile.py [--friction dry_clean] [--repeats 7] [--mesh file]
 
-The State is the fibre-scaled road run of the study (study mesh, Table 3 vehicle, class-B road) after 0.05 s
-of road; the preload and static load are not timed. Prints JSON: parts and step in us (medians of the
+The State is the fibre-scaled road run of the study (study mesh, or with --mesh file the spring file's own,
+Table 3 vehicle, class-B road) after 0.05 s of road; the preload and static load are not timed. Prints JSON: parts and step in us (medians of the
 repeats, 2000 steps each).
 """
 
@@ -26,6 +26,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--friction", default="dry_clean")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--mesh", choices=("study", "file"), default="study",
+                    help="the study's road mesh (default) or the spring file's own mesh")
     args = ap.parse_args()
     taichi_leaf.init(arch="cpu")
     from taichi_leaf.contact import friction_preset
@@ -36,7 +38,9 @@ def main():
     from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
     from taichi_leaf.vehicle import road_run
 
-    spring = remesh(load_spring(MESHES / "default_7leaf.toml"), ROAD_MESH)
+    spring = load_spring(MESHES / "default_7leaf.toml")
+    if args.mesh == "study":
+        spring = remesh(spring, ROAD_MESH)
     loaded = static_vehicle(spring, friction_preset(args.friction), Vehicle(), road_solver(fibre_scaling_dt="auto"))
     out = {}
 
