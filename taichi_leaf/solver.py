@@ -572,10 +572,7 @@ class State:
                 t = self.time + k * self.dt
                 if self.contact and (self.step + k) % every == 0:
                     _search_parallel(self.pack, self.scatter)
-                _forces_parallel(self.pack, self.scatter, ti.Vector([self.dt, 1.0]))
-                if self.body_names:
-                    _bodies_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
-                _update_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
+                _step_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
                 if trace and (self.step + k + 1) % trace == 0:
                     _trace_now(self.pack, self.scatter, self.fw, self._trace_par(
                         (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1, t + self.dt))
@@ -1262,12 +1259,15 @@ def _search_parallel(st: Pack, scatter: ti.template()):
 
 
 @ti.kernel
-def _bodies_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
+def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
+    """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
+    kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
+    bodies, the nodes), while each launch costs ~0.6 ms of Python for the State's argument pack."""
+    for e in range(st.conn.shape[0]):
+        element_forces_checked(st, scatter, e)
+    for k in range(st.sl_node.shape[0]):
+        contact_force(st, k, tda[1], 1)
     bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
-
-
-@ti.kernel
-def _update_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
     for f in range(st.fib.shape[0]):
         fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
 
