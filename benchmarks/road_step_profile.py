@@ -5,8 +5,8 @@ the whole step with the road run's trace rows and without them (rows every 1e8 s
     PYTHONPATH=. python benchmarks/road_step_profile.py [--friction dry_clean] [--repeats 7] [--mesh file]
 
 The State is the fibre-scaled road run of the study (study mesh, or with --mesh file the spring file's own,
-Table 3 vehicle, class-B road) after 0.05 s of road; the preload and static load are not timed. Prints JSON: parts and step in us (medians of the
-repeats, 2000 steps each).
+Table 3 vehicle, class-B road) after 0.05 s of road; the preload and static load are not timed. Prints JSON:
+parts and step in us (medians of the repeats, 2000 steps each).
 """
 
 import argparse

@@ -1007,8 +1007,8 @@ def profiled(fit, floor):
     own scatter at the fit (``scatter_from``: one run SCATTER_REL away); where the misfit is significant above
     the floor with that scatter (the search stopped short in the valley), or the scatter outweighs the
     likelihood ``band`` of a local interval (then the Jacobian's interval says nothing: the fit's misfit
-    changes less across it than a re-run's), the ``profile`` over ``profile_grid`` (then also at the ``profile_midpoints`` about its best value) and a ``refine`` from its
-    best point, taken if it fits better. In the second case the model is chaotic on this record's scale: the
+    changes less across it than a re-run's), the ``profile`` over ``profile_grid`` (then also at the
+    ``profile_midpoints`` about its best value) and a ``refine`` from its best point, taken if it fits better. In the second case the model is chaotic on this record's scale: the
     profile and the refinement then fit the mean of ENSEMBLE runs per point (``_Ensemble``), and the fit keeps
     that mean's residual and scatter (``ensemble_scatter``). Returns the fit with scatter, profile (or None)
     and its evaluations."""
@@ -1035,15 +1035,16 @@ def profiled(fit, floor):
         if chaotic:         # the fit itself as a mean: what the profile's points are compared with
             r = (yield from ev.res([x]))[0]
             out.update(residual=r, scatter=ensemble_scatter(out["scatter"], ev.size))
+        def best(xs):       # index of the profile point that fits best
+            return int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))
+
         grid = profile_grid(lo_f[j[0]], hi_f[j[0]])
         xs = yield from profile(ev.res, x, j[0], grid, new, lo_f, hi_f, half)
-        best = int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))
-        done, grid = dict(zip(grid, xs)), np.union1d(grid, profile_midpoints(grid, best))
+        done, grid = dict(zip(grid, xs)), np.union1d(grid, profile_midpoints(grid, best(xs)))
         xs = yield from profile(ev.res, x, j[0], grid, new, lo_f, hi_f, half, done)
         out["profile"] = dict(param=keys[j[0]][1].name, grid=[float(g) for g in grid],
                               points=[sp.values(xp) for xp in xs], gaps=[gap(ev.cache[_point_key(xp)]) for xp in xs])
-        x2, J2 = yield from refine(ev.res, xs[int(np.argmin([_sse(ev.cache[_point_key(xp)]) for xp in xs]))], lo_f,
-                                   hi_f, half)
+        x2, J2 = yield from refine(ev.res, xs[best(xs)], lo_f, hi_f, half)
         if _sse(ev.cache[_point_key(x2)]) < _sse(r):
             s2 = yield from scatter_at(x2)
             out.update(values=sp.values(x2), residual=ev.cache[_point_key(x2)], jac=J2,

@@ -1238,13 +1238,19 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
                       t + dt, dt, alpha, n_hot, groups)
 
 
-@ti.kernel
-def _forces_parallel(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
-    """par = dt, commit (0 or 1)."""
+@ti.func
+def all_forces(st: ti.template(), scatter: ti.template(), dt, commit):
+    """Element and contact forces, two parallel loops where called at a kernel's top level."""
     for e in range(st.conn.shape[0]):
         element_forces_checked(st, scatter, e)
     for k in range(st.sl_node.shape[0]):
-        contact_force(st, k, par[0], ti.cast(par[1], ti.i32))
+        contact_force(st, k, dt, commit)
+
+
+@ti.kernel
+def _forces_parallel(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
+    """par = dt, commit (0 or 1)."""
+    all_forces(st, scatter, par[0], ti.cast(par[1], ti.i32))
 
 
 @ti.kernel
@@ -1263,10 +1269,7 @@ def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.
     """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
     kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
     bodies, the nodes), while each launch costs ~0.6 ms of Python for the State's argument pack."""
-    for e in range(st.conn.shape[0]):
-        element_forces_checked(st, scatter, e)
-    for k in range(st.sl_node.shape[0]):
-        contact_force(st, k, tda[1], 1)
+    all_forces(st, scatter, tda[1], 1)
     bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
     for f in range(st.fib.shape[0]):
         fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
