@@ -1,5 +1,5 @@
 """What the second core gives a single run: element-cycles per second of the fused loop on one thread and
-of the parallel loop (per-element buffer, gathered per node) on one and two threads, each in a process of
+of the parallel loop (a part of the elements per thread: solver.assembly_parts) on one and two threads, each in a process of
 its own (Taichi's thread count is fixed per process), alternating, medians over the rounds; ratios against
 the one-thread fused loop of the same run.
 

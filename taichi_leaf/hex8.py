@@ -259,7 +259,11 @@ def element_kinematics(st: ti.template(), e):
 
 @ti.func
 def element_force(st: ti.template(), e, scatter: ti.template()):
-    """Internal nodal forces of element e: added to st.f (scatter) or written to st.fe[e, a]; returns det F.
+    """Internal nodal forces of element e added to the force rows st.f; returns det F.
+
+    scatter = 1: into its nodes' rows (a serial loop, or atomics in a parallel one); scatter = P >= 2: one of
+    P threads, each running a contiguous part of the elements, adds them with plain adds into the rows
+    st.tgt[e] (its nodes', or the extra rows of nodes that an earlier part owns: solver.assembly_parts).
 
     f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q. Qg / 8 is taken
     once (exact: a power of two), so the h_a = +-1 terms are sums, not products.
@@ -275,10 +279,11 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
                 fa += Qg8[:, k]
             else:
                 fa -= Qg8[:, k]
-        if ti.static(scatter):
-            st.f[nodes[a]] += fa
+        if ti.static(scatter >= 2):
+            j = st.tgt[e][a]
+            st.f[j] = st.f[j] + fa     # a plain add: no other thread writes row j (+= would be an atomic)
         else:
-            st.fe[e, a] = fa
+            st.f[nodes[a]] += fa
     return F.determinant()
 
 

@@ -7,8 +7,9 @@ Loop structure (see shared/reference/performance-notes.md): on the CPU a kernel 
 step of a leaf-spring mesh, so small meshes run many steps inside ONE kernel with a serial outer loop
 (``fused``); large meshes and GPUs launch a parallel element kernel and a parallel node kernel per step
 (``parallel``). Both use the same functions and give the same numbers to round-off. Serial loops and GPUs
-scatter element forces straight into the nodes; parallel CPU loops write a per-element buffer that the
-nodes gather through a CSR incidence list, because CPU floating-point atomics cost ~1.6x.
+scatter element forces straight into the nodes; a parallel CPU loop splits the elements into one contiguous
+part per thread, each scattering with plain adds (CPU floating-point atomics cost ~1.6x), the nodes an
+earlier part owns into extra force rows that the node update adds (``assembly_parts``).
 """
 
 import math
@@ -81,12 +82,31 @@ def plan_time_step(geo, material, solver):
     return TimeStep(dt, dt_crit, dt_stable, e_min, added, 100.0 * added / base, lsdyna), scale
 
 
-def _csr_incidence(hexes, n_nodes):
-    flat = hexes.ravel()
-    order = np.argsort(flat, kind="stable")
-    ptr = np.zeros(n_nodes + 1, np.int32)
-    np.add.at(ptr, flat + 1, 1)
-    return np.cumsum(ptr).astype(np.int32), order.astype(np.int32)
+PART_GRAIN = 512     # Taichi's CPU backend hands a thread at least 512 consecutive iterations of a parallel loop
+
+
+def assembly_parts(hexes, n_nodes, parts):
+    """Force rows of P = ``parts`` threads scattering element forces at once without atomics.
+
+    Part p holds the elements p ne // P .. (p + 1) ne // P - 1 (element_pass). A node's row is written by the
+    lowest part touching it; every other part touching it writes an extra row of its own, n_nodes + k.
+    Returns (tgt (ne, 8): each element corner's row, ptr (n_nodes + 1) and rows: per node its extra rows
+    (CSR), the number of rows). Summation order is fixed: deterministic whatever the threads do."""
+    ne = len(hexes)
+    bounds = np.arange(parts + 1) * ne // parts
+    part = np.repeat(np.searchsorted(bounds, np.arange(ne), side="right") - 1, 8)
+    node = hexes.ravel().astype(np.int64)
+    pairs = np.unique(node * parts + part)
+    p_node, p_part = pairs // parts, pairs % parts
+    first = np.ones(len(pairs), bool)
+    first[1:] = p_node[1:] != p_node[:-1]           # pairs are sorted by node, then part: the owner first
+    extra = ~first
+    row = np.where(first, p_node, n_nodes + np.cumsum(extra) - 1)
+    tgt = row[np.searchsorted(pairs, node * parts + part)].reshape(ne, 8)
+    ptr = np.zeros(n_nodes + 1, np.int64)
+    np.add.at(ptr, p_node[extra] + 1, 1)
+    return (tgt.astype(np.int32), np.cumsum(ptr).astype(np.int32),
+            np.asarray(row[extra], np.int32) if extra.any() else np.zeros(1, np.int32), n_nodes + int(extra.sum()))
 
 
 def _numpy_dtype(dtype):
@@ -114,8 +134,10 @@ class StatePack:
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
         # w_el: strain energy of the constant part, hourglass energy, running peak of the surface von Mises
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
-        sigma=(ti.types.matrix(3, 3, ti.f64), 1), inc_ptr=(ti.i32, 1), inc=(ti.i32, 1),
-        X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1), fe=(vec3, 2),
+        # force rows (nodes, then the extra rows of parts: assembly_parts), each element corner's row and
+        # each node's extra rows (CSR)
+        sigma=(ti.types.matrix(3, 3, ti.f64), 1), tgt=(ti.types.vector(8, ti.i32), 1), inc_ptr=(ti.i32, 1),
+        inc=(ti.i32, 1), X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
         load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
         bad_element=(ti.i32, 1), sums=(ti.f64, 1),
@@ -150,9 +172,10 @@ Pack = StatePack.type
 # Load, curve, contact-pair parameter (friction, penalty) and rigid-body arrays: built for each State from
 # its own loads and pairs, never taken over by continue_from (rigid bodies start at rest where they are).
 # Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
-# the per-element force buffer (its size is the loop structure's: a parallel State may go on from a fused one).
+# the force rows and their assembly (their sizes are the loop structure's: a parallel State may go on from a fused one).
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "trace_grp", "fe"}
+                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "trace_grp", "f",
+                "tgt", "inc_ptr", "inc"}
 _SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"}     # inputs the loads rebuild, and the trace rows: not in checkpoints
 
 
@@ -184,7 +207,9 @@ class State:
         self.loop = loop or ("fused" if arch_cpu and ne <= FUSED_MAX_ELEMENTS else "parallel")
         if self.loop not in ("fused", "parallel"):
             raise ValueError(f"loop={self.loop!r}: use 'fused' or 'parallel'")
-        self.scatter = self.loop == "fused" or not arch_cpu
+        # scatter: 1 (serial loop or GPU atomics) or the number of parts of a parallel CPU loop (element_pass)
+        threads = ti.lang.impl.current_cfg().cpu_max_num_threads
+        self.scatter = max(2, threads) if self.loop == "parallel" and arch_cpu else 1
 
         tables = [c.table() for c in spec["curves"]] or [(0.0, 1.0, np.zeros(2))]
         n_tab = max(len(t[2]) for t in tables)
@@ -193,15 +218,16 @@ class State:
         for k, (t0, dtab, vals) in enumerate(tables):
             tab[k, :len(vals)] = vals
             meta[k] = (t0, dtab, len(vals))
-        ptr, inc = _csr_incidence(hexes, nn)
+        if self.scatter >= 2:
+            tgt, ptr, inc, n_rows = assembly_parts(hexes, nn, self.scatter)
+        else:
+            tgt, ptr, inc, n_rows = np.zeros((1, 8)), np.zeros(nn + 1), np.zeros(1), nn
         zeros3 = np.zeros((nn, 3))
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
             w_el=np.zeros((ne, 3)), sigma=np.zeros((ne, 3, 3)),
-            inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=zeros3,
-            # per-element force buffer, used by the gather assembly only
-            fe=np.zeros((ne, 8, 3) if not self.scatter else (1, 8, 3)),
+            tgt=tgt, inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=np.zeros((n_rows, 3)),
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
             w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
@@ -525,14 +551,14 @@ class State:
         ids = self.mesh.node_set(nodes)
         f = self.internal_forces()
         _node_external(self.pack, self.scatter, self.time)
-        f_ext = self.f.to_numpy()
+        f_ext = self.f.to_numpy()[:self.n_nodes]
         _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return (f - f_ext)[ids].sum(axis=0)
 
     def internal_forces(self):
         """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
         _internal_forces(self.pack, self.scatter, self.dt)
-        f = self.f.to_numpy()
+        f = self.f.to_numpy()[:self.n_nodes]
         _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return f
 
@@ -798,20 +824,22 @@ def curve_value(st: ti.template(), cid, t):
 
 @ti.func
 def gathered_force(st: ti.template(), scatter: ti.template(), i):
-    """Assembled internal + contact force of node i (scatter buffer plus gathered element forces)."""
+    """Assembled internal + contact force of node i: its force row plus its extra rows (assembly_parts)."""
     fi = st.f[i]
-    if ti.static(not scatter):
+    if ti.static(scatter >= 2):
         for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
-            j = st.inc[k]
-            fi += st.fe[j // 8, j % 8]
+            fi += st.f[st.inc[k]]
     return fi
 
 
 @ti.func
 def node_force(st: ti.template(), scatter: ti.template(), i):
-    """gathered_force of node i; clears the scatter buffer st.f for the next step."""
+    """gathered_force of node i; clears its rows for the next step."""
     fi = gathered_force(st, scatter, i)
     st.f[i] = ti.Vector.zero(ti.f64, 3)
+    if ti.static(scatter >= 2):
+        for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
+            st.f[st.inc[k]] = ti.Vector.zero(ti.f64, 3)
     return fi
 
 
@@ -860,8 +888,10 @@ def body_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
     """Net force on every rigid body at time t into rb[:, 2]: its linked nodes' external minus internal
     forces, its own forces and the spring-dampers. commit = 1 (in a step) accumulates their work in
     sums[N_SUMS:]: spring-damper dissipation, road input."""
+    ti.loop_config(serialize=True)   # a few bodies / links: a thread-pool dispatch costs more
     for b in range(st.rb.shape[0]):
         st.rb[b][2] = body_own_force(st, b, t)
+    ti.loop_config(serialize=True)   # a few bodies / links: a thread-pool dispatch costs more
     for k in range(st.link.shape[0]):
         i, b = st.link[k][0], st.link[k][1]
         if b >= 0:
@@ -871,6 +901,7 @@ def body_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
         b, force = fibre_body_force(st, scatter, fw, f, t, dt)
         if b >= 0:
             st.rb[b][2] += force
+    ti.loop_config(serialize=True)   # a few bodies / links: a thread-pool dispatch costs more
     for s in range(st.sd.shape[0]):
         P, va, vb, a, b, _ = spring_damper(st, s, t, dt)
         if b >= 0:
@@ -891,6 +922,7 @@ def bodies_step(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
     take the new velocity in fibre_update); body damping and own-force work into sums[N_SUMS:]."""
     body_forces(st, scatter, fw, t, dt, 1)
     h = 0.5 * alpha * dt
+    ti.loop_config(serialize=True)   # a few bodies / links: a thread-pool dispatch costs more
     for b in range(st.rb.shape[0]):
         vo = st.rb[b][1]
         vn = ((1.0 - h) * vo + dt * st.rb[b][2] / st.rb_par[b][4]) / (1.0 + h)
@@ -1131,9 +1163,11 @@ def fibre_body_force(st: ti.template(), scatter: ti.template(), fw: ti.template(
 
 
 @ti.func
-def element_forces_checked(st: ti.template(), scatter: ti.template(), e):
-    if hex8.element_force(st, e, scatter) <= 0.0:
-        st.bad_element[0] = e
+def element_force_at(st: ti.template(), scatter: ti.template(), checked: ti.template(), e):
+    det = hex8.element_force(st, e, scatter)
+    if ti.static(checked):
+        if det <= 0.0:
+            st.bad_element[0] = e
 
 
 @ti.func
@@ -1224,8 +1258,7 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
     ti.loop_config(serialize=True)
     for s in range(n_steps):
         t = t0 + s * dt
-        for e in range(st.conn.shape[0]):
-            element_forces_checked(st, scatter, e)
+        element_pass(st, scatter, True)
         if (step0 + s) % search_every == 0:
             contact_search(st)
         for k in range(st.sl_node.shape[0]):
@@ -1239,10 +1272,27 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
 
 
 @ti.func
-def all_forces(st: ti.template(), scatter: ti.template(), dt, commit):
+def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template()):
+    """Every element's forces into the force rows (checked: an inverted element is flagged for the step
+    loop), a parallel loop where called at a kernel's top level: over the elements (scatter = 1), or over
+    P = scatter contiguous parts (assembly_parts), each one iteration in PART_GRAIN so that Taichi gives the
+    parts to different threads."""
+    if ti.static(scatter >= 2):
+        ne = st.conn.shape[0]
+        for t in range(scatter * PART_GRAIN):
+            if t % PART_GRAIN == 0:
+                p = t // PART_GRAIN
+                for e in range(p * ne // scatter, (p + 1) * ne // scatter):
+                    element_force_at(st, scatter, checked, e)
+    else:
+        for e in range(st.conn.shape[0]):
+            element_force_at(st, scatter, checked, e)
+
+
+@ti.func
+def all_forces(st: ti.template(), scatter: ti.template(), dt, commit, checked: ti.template()):
     """Element and contact forces, two parallel loops where called at a kernel's top level."""
-    for e in range(st.conn.shape[0]):
-        element_forces_checked(st, scatter, e)
+    element_pass(st, scatter, checked)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, commit)
 
@@ -1250,7 +1300,7 @@ def all_forces(st: ti.template(), scatter: ti.template(), dt, commit):
 @ti.kernel
 def _forces_parallel(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
     """par = dt, commit (0 or 1)."""
-    all_forces(st, scatter, par[0], ti.cast(par[1], ti.i32))
+    all_forces(st, scatter, par[0], ti.cast(par[1], ti.i32), True)
 
 
 @ti.kernel
@@ -1269,7 +1319,7 @@ def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.
     """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
     kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
     bodies, the nodes), while each launch costs ~0.6 ms of Python for the State's argument pack."""
-    all_forces(st, scatter, tda[1], 1)
+    all_forces(st, scatter, tda[1], 1, True)
     bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
     for f in range(st.fib.shape[0]):
         fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
@@ -1277,10 +1327,7 @@ def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.
 
 @ti.kernel
 def _internal_forces(st: Pack, scatter: ti.template(), dt: ti.f64):
-    for e in range(st.conn.shape[0]):
-        hex8.element_force(st, e, scatter)
-    for k in range(st.sl_node.shape[0]):
-        contact_force(st, k, dt, 0)
+    all_forces(st, scatter, dt, 0, False)
     for i in range(st.x.shape[0]):
         st.f[i] = node_force(st, scatter, i)
 
@@ -1320,8 +1367,8 @@ def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
     (trace_grp) its reaction f_int - f_ext and the sum of its positions (12 columns a group)."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
+    element_pass(st, scatter, False)
     for e in range(st.conn.shape[0]):
-        hex8.element_force(st, e, scatter)
         wi, wh, sig = hex8.element_energy(st, e)
         st.sums[1] += wi
         st.sums[2] += wh

@@ -7,7 +7,7 @@ import pytest
 
 from taichi_leaf import io, loads, mesh as meshmod
 from taichi_leaf.config import Material, Solver
-from taichi_leaf.solver import InstabilityError, State, relax, run
+from taichi_leaf.solver import InstabilityError, State, assembly_parts, relax, run
 
 MAT = Material()
 L, T, B = 0.4, 0.01, 0.01          # cantilever L/t = 40, steel
@@ -206,17 +206,51 @@ def test_prescribed_velocity_moves_the_set_exactly_and_balances_energy():
     assert abs(e["balance_error_J"]) < 0.01 * e["external_work_J"]
 
 
-def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block():
-    """The parallel loop's assembly (per-element buffer gathered per node) against the fused loop's
-    element-order scatter: a 8x4x2 block, fixed end, tip load, 300 steps; equal to round-off."""
+def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block(monkeypatch):
+    """The parallel loop's assembly (a contiguous part of the elements per thread, the nodes an earlier part
+    owns in extra rows) against the fused loop's element-order scatter: a 8x4x2 block, fixed end, tip load,
+    300 steps; equal to round-off, with as many parts as threads and with 5 parts on them."""
+    import taichi as ti
+
     m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
     bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
     u = {}
-    for loop in ("fused", "parallel"):
+    for loop, parts in (("fused", None), ("parallel", None), ("parallel", 5)):
+        if parts:   # the State takes its parts from the thread count: 5 parts on this machine's threads
+            monkeypatch.setattr(ti.lang.impl.current_cfg(), "cpu_max_num_threads", parts)
         st = State(m, Material(), bc, Solver(), loop=loop)
+        assert st.scatter == (parts or max(2, ti.lang.impl.current_cfg().cpu_max_num_threads) if loop == "parallel" else 1)
         st.advance(300)
-        u[loop] = st.displacements()
+        u[loop, parts] = st.displacements()
     # the loops add each node's element forces in other orders (~1e-16 relative per step); displacements
     # (~1e-7 m here) are differences of positions (~0.1 m): 1e-12 of the positions is ~1e-5 of the motion
-    assert np.abs(u["fused"]).max() > 1e-9
-    assert np.abs(u["parallel"] - u["fused"]).max() < 1e-12 * np.abs(m.points).max()
+    fused = u["fused", None]
+    assert np.abs(fused).max() > 1e-9
+    for key in (("parallel", None), ("parallel", 5)):
+        assert np.abs(u[key] - fused).max() < 1e-12 * np.abs(m.points).max(), key
+
+
+@pytest.mark.parametrize("parts", [2, 3, 16])
+def test_assembly_parts_add_every_element_force_once_and_no_row_is_shared_by_two_parts(parts):
+    """assembly_parts against np.add.at: element forces scattered into the rows (tgt) and each node's extra
+    rows added give the assembled nodal forces exactly (integers), and every row is written by one part only
+    (what lets the parts run on threads with plain adds); 16 parts on 20 elements share a node among up to 7."""
+    m = meshmod.box_mesh(0.05, 0.02, 0.01, 5, 2, 2)
+    hexes, nn = np.asarray(m.hexes), len(m.points)
+    tgt, ptr, rows, n_rows = assembly_parts(hexes, nn, parts)
+    rng = np.random.default_rng(parts)
+    fe = rng.integers(-1000, 1000, size=(len(hexes), 8)).astype(float)
+    want = np.zeros(nn)
+    np.add.at(want, hexes.ravel(), fe.ravel())
+    f = np.zeros(n_rows)
+    np.add.at(f, tgt.ravel(), fe.ravel())
+    got = f[:nn] + np.array([f[rows[ptr[i]:ptr[i + 1]]].sum() for i in range(nn)])
+    assert np.array_equal(got, want)
+    bounds = np.arange(parts + 1) * len(hexes) // parts       # the kernel's part bounds p ne // P
+    part = np.repeat(np.searchsorted(bounds, np.arange(len(hexes)), side="right") - 1, 8)
+    writers = {}
+    for r, p in zip(tgt.ravel(), part):
+        writers.setdefault(r, set()).add(p)
+    assert all(len(w) == 1 for w in writers.values())
+    assert n_rows == len(writers) and sorted(writers) == list(range(n_rows))
+    assert np.diff(ptr).max() == (6 if parts == 16 else 1)     # extra rows of the node most shared
