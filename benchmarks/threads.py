@@ -1,7 +1,7 @@
 """What the second core gives a single run: element-cycles per second of the fused loop on one thread and
-of the parallel loop (a part of the elements per thread: solver.assembly_parts) on one and two threads, each in a process of
-its own (Taichi's thread count is fixed per process), alternating, medians over the rounds; ratios against
-the one-thread fused loop of the same run.
+of the parallel loop (parts of the elements scattered by the threads: solver.assembly_parts) on one and two
+threads, each in a process of its own (Taichi's thread count is fixed per process), alternating, medians over
+the rounds; ratios against the one-thread fused loop of the same run.
 
     python benchmarks/threads.py --sizes 10648 97336 --rounds 3
 

@@ -7,9 +7,9 @@ Loop structure (see shared/reference/performance-notes.md): on the CPU a kernel 
 step of a leaf-spring mesh, so small meshes run many steps inside ONE kernel with a serial outer loop
 (``fused``); large meshes and GPUs launch a parallel element kernel and a parallel node kernel per step
 (``parallel``). Both use the same functions and give the same numbers to round-off. Serial loops and GPUs
-scatter element forces straight into the nodes; a parallel CPU loop splits the elements into one contiguous
-part per thread, each scattering with plain adds (CPU floating-point atomics cost ~1.6x), the nodes an
-earlier part owns into extra force rows that the node update adds (``assembly_parts``).
+scatter element forces straight into the nodes; a parallel CPU loop splits the elements into contiguous parts
+(PARTS_PER_THREAD a thread), each scattering with plain adds (CPU floating-point atomics cost ~1.6x), the nodes
+an earlier part owns into extra force rows that the node update adds (``assembly_parts``).
 """
 
 import math
@@ -27,8 +27,10 @@ from .mass_scaling import FMAX
 from .mesh import check_mesh
 
 N_SUMS = 17                  # energy and residual reductions, see _sample
-FUSED_MAX_ELEMENTS = 20000
-DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)   # above this a step outweighs two parallel launches on the CPU
+# above this a CPU with two or more threads runs the parallel loop: at 10,648 elements its two threads made
+# 1.11x the fused loop's one, at 97,336 1.66x (benchmarks/threads.py); one thread keeps the fused loop (0.63x, 0.86x)
+FUSED_MAX_ELEMENTS = 10000
+DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)
 
 
 class InstabilityError(RuntimeError):
@@ -83,6 +85,10 @@ def plan_time_step(geo, material, solver):
 
 
 PART_GRAIN = 512     # Taichi's CPU backend hands a thread at least 512 consecutive iterations of a parallel loop
+# parts of the elements per thread of a parallel CPU loop: with one part a thread, a thread that wakes late (or
+# shares its core) leaves its whole part to the other, a step at one thread's speed (measured: whole runs at
+# 22-30 ms a step against 12 ms at 1e5 elements on 2 threads); with 4 the other thread takes what is left
+PARTS_PER_THREAD = 4
 
 
 def assembly_parts(hexes, n_nodes, parts):
@@ -204,12 +210,12 @@ class State:
         ne, nn = len(hexes), len(pts)
         self.n_elements, self.n_nodes = ne, nn
         arch_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-        self.loop = loop or ("fused" if arch_cpu and ne <= FUSED_MAX_ELEMENTS else "parallel")
+        threads = ti.lang.impl.current_cfg().cpu_max_num_threads
+        self.loop = loop or ("fused" if arch_cpu and (ne <= FUSED_MAX_ELEMENTS or threads == 1) else "parallel")
         if self.loop not in ("fused", "parallel"):
             raise ValueError(f"loop={self.loop!r}: use 'fused' or 'parallel'")
         # scatter: 1 (serial loop or GPU atomics) or the number of parts of a parallel CPU loop (element_pass)
-        threads = ti.lang.impl.current_cfg().cpu_max_num_threads
-        self.scatter = max(2, threads) if self.loop == "parallel" and arch_cpu else 1
+        self.scatter = PARTS_PER_THREAD * threads if self.loop == "parallel" and arch_cpu else 1
 
         tables = [c.table() for c in spec["curves"]] or [(0.0, 1.0, np.zeros(2))]
         n_tab = max(len(t[2]) for t in tables)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from taichi_leaf import io, loads, mesh as meshmod
+from taichi_leaf import io, loads, mesh as meshmod, solver
 from taichi_leaf.config import Material, Solver
 from taichi_leaf.solver import InstabilityError, State, assembly_parts, relax, run
 
@@ -207,19 +207,21 @@ def test_prescribed_velocity_moves_the_set_exactly_and_balances_energy():
 
 
 def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block(monkeypatch):
-    """The parallel loop's assembly (a contiguous part of the elements per thread, the nodes an earlier part
+    """The parallel loop's assembly (contiguous parts of the elements run by the threads, the nodes an earlier part
     owns in extra rows) against the fused loop's element-order scatter: a 8x4x2 block, fixed end, tip load,
-    300 steps; equal to round-off, with as many parts as threads and with 5 parts on them."""
+    300 steps; equal to round-off, with the default parts (PARTS_PER_THREAD a thread) and with 5."""
     import taichi as ti
 
     m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
     bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
     u = {}
+    cfg = ti.lang.impl.current_cfg()
     for loop, parts in (("fused", None), ("parallel", None), ("parallel", 5)):
         if parts:   # the State takes its parts from the thread count: 5 parts on this machine's threads
-            monkeypatch.setattr(ti.lang.impl.current_cfg(), "cpu_max_num_threads", parts)
+            monkeypatch.setattr(cfg, "cpu_max_num_threads", 1)
+            monkeypatch.setattr(solver, "PARTS_PER_THREAD", parts)
         st = State(m, Material(), bc, Solver(), loop=loop)
-        assert st.scatter == (parts or max(2, ti.lang.impl.current_cfg().cpu_max_num_threads) if loop == "parallel" else 1)
+        assert st.scatter == (solver.PARTS_PER_THREAD * cfg.cpu_max_num_threads if loop == "parallel" else 1)
         st.advance(300)
         u[loop, parts] = st.displacements()
     # the loops add each node's element forces in other orders (~1e-16 relative per step); displacements
