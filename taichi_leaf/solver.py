@@ -1097,8 +1097,10 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
         if i >= 0:
             vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
             st.v[i] = vi
-            st.x[i] += dt * vi
-            st.w_node[i] += ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
+            # plain adds: a node is one fibre's (+= in a parallel loop would be three atomics: 0.9x the whole
+            # parallel step at 1e5 elements)
+            st.x[i] = st.x[i] + dt * vi
+            st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
 
 
 @ti.func
