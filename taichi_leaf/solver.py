@@ -182,7 +182,9 @@ Pack = StatePack.type
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
                 "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "trace_grp", "f",
                 "tgt", "inc_ptr", "inc"}
-_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"}     # inputs the loads rebuild, and the trace rows: not in checkpoints
+# not in checkpoints: inputs the loads rebuild, the trace rows, and the force rows (zero between steps) with their
+# assembly, whose size is the thread count's (a checkpoint resumes on a machine with other cores)
+_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp", "f", "tgt", "inc_ptr", "inc"}
 
 
 class State:

@@ -232,6 +232,28 @@ def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block(monkeypatch):
         assert np.abs(u[key] - fused).max() < 1e-12 * np.abs(m.points).max(), key
 
 
+def test_a_parallel_loops_checkpoint_resumes_with_other_parts(monkeypatch):
+    """A checkpoint holds no force rows (zero between steps) nor their assembly, whose size is the thread
+    count's: one taken with the default parts resumes with 5 parts (another machine's cores) and ends where the
+    uninterrupted run ends, to round-off (1e-12 of the positions, as the loops' test)."""
+    import taichi as ti
+
+    m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
+    bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
+    a = State(m, Material(), bc, Solver(), loop="parallel")
+    a.advance(100)
+    scalars, arrays = a.checkpoint()
+    a.advance(100)
+    monkeypatch.setattr(ti.lang.impl.current_cfg(), "cpu_max_num_threads", 1)
+    monkeypatch.setattr(solver, "PARTS_PER_THREAD", 5)
+    b = State(m, Material(), bc, Solver(), loop="parallel")
+    assert b.scatter == 5 and b.f.shape != a.f.shape
+    b.restore(scalars, arrays)
+    b.advance(100)
+    assert np.abs(a.displacements()).max() > 1e-9
+    assert np.abs(b.positions() - a.positions()).max() < 1e-12 * np.abs(m.points).max()
+
+
 @pytest.mark.parametrize("parts", [2, 3, 16])
 def test_assembly_parts_add_every_element_force_once_and_no_row_is_shared_by_two_parts(parts):
     """assembly_parts against np.add.at: element forces scattered into the rows (tgt) and each node's extra
