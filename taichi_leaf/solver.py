@@ -179,12 +179,13 @@ Pack = StatePack.type
 # its own loads and pairs, never taken over by continue_from (rigid bodies start at rest where they are).
 # Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
 # the force rows and their assembly (their sizes are the loop structure's: a parallel State may go on from a fused one).
+_ASSEMBLY_ARRAYS = {"f", "tgt", "inc_ptr", "inc"}
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el", "trace_grp", "f",
-                "tgt", "inc_ptr", "inc"}
+                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el",
+                "trace_grp"} | _ASSEMBLY_ARRAYS
 # not in checkpoints: inputs the loads rebuild, the trace rows, and the force rows (zero between steps) with their
 # assembly, whose size is the thread count's (a checkpoint resumes on a machine with other cores)
-_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp", "f", "tgt", "inc_ptr", "inc"}
+_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"} | _ASSEMBLY_ARRAYS
 
 
 class State:
@@ -229,7 +230,7 @@ class State:
         if self.scatter >= 2:
             tgt, ptr, inc, n_rows = assembly_parts(hexes, nn, self.scatter)
         else:
-            tgt, ptr, inc, n_rows = np.zeros((1, 8)), np.zeros(nn + 1), np.zeros(1), nn
+            tgt, ptr, inc, n_rows = np.zeros((1, 8)), np.zeros(1), np.zeros(1), nn    # placeholders: unread
         zeros3 = np.zeros((nn, 3))
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],

@@ -206,14 +206,19 @@ def test_prescribed_velocity_moves_the_set_exactly_and_balances_energy():
     assert abs(e["balance_error_J"]) < 0.01 * e["external_work_J"]
 
 
+def _block_with_tip_load():
+    """An 8x4x2 block with a fixed end and a tip load: the loops' and assemblies' comparison case."""
+    return (meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2),
+            [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))])
+
+
 def test_parallel_loop_gives_the_fused_loops_numbers_on_a_block(monkeypatch):
     """The parallel loop's assembly (contiguous parts of the elements run by the threads, the nodes an earlier part
     owns in extra rows) against the fused loop's element-order scatter: a 8x4x2 block, fixed end, tip load,
     300 steps; equal to round-off, with the default parts (PARTS_PER_THREAD a thread) and with 5."""
     import taichi as ti
 
-    m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
-    bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
+    m, bc = _block_with_tip_load()
     u = {}
     cfg = ti.lang.impl.current_cfg()
     for loop, parts in (("fused", None), ("parallel", None), ("parallel", 5)):
@@ -238,8 +243,7 @@ def test_a_parallel_loops_checkpoint_resumes_with_other_parts(monkeypatch):
     uninterrupted run ends, to round-off (1e-12 of the positions, as the loops' test)."""
     import taichi as ti
 
-    m = meshmod.box_mesh(0.08, 0.04, 0.02, 8, 4, 2)
-    bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -500.0))]
+    m, bc = _block_with_tip_load()
     a = State(m, Material(), bc, Solver(), loop="parallel")
     a.advance(100)
     scalars, arrays = a.checkpoint()
