@@ -154,7 +154,9 @@ class StatePack:
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1),
         sl_work=(ti.types.vector(2, ti.f64), 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
         # through-thickness fibres (node ids, -1 padded) and their (beta_x, beta_y, beta_z, linked body + 1)
-        fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(4, ti.f64), 1),
+        # (beta_x, beta_y, beta_z, linked body + 1, 1 if free: State._free_fibres) and the free ones' M*^-1
+        fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(5, ti.f64), 1),
+        fib_inv=(ti.types.matrix(FMAX + 1, 3, ti.f64), 1),
         # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
         # (few members: x64 kernels take at most 64 argument elements)
         rb_par=(ti.types.vector(5, ti.f64), 1), rb=(vec3, 1), link=(ti.types.vector(2, ti.i32), 1),
@@ -181,7 +183,7 @@ Pack = StatePack.type
 # the force rows and their assembly (their sizes are the loop structure's: a parallel State may go on from a fused one).
 _ASSEMBLY_ARRAYS = {"f", "tgt", "inc_ptr", "inc"}
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
-                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "trace", "trace_el",
+                "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "fib_inv", "trace", "trace_el",
                 "trace_grp"} | _ASSEMBLY_ARRAYS
 # not in checkpoints: inputs the loads rebuild, the trace rows, and the force rows (zero between steps) with their
 # assembly, whose size is the thread count's (a checkpoint resumes on a machine with other cores)
@@ -295,7 +297,7 @@ class State:
         if target is None:
             fib = np.full((len(pts), FMAX), -1, np.int32)
             fib[:, 0] = np.arange(len(pts))
-            return dict(fib=fib, fib_par=np.zeros((len(pts), 4)))
+            return self._free_fibres(fib, np.zeros((len(pts), 4)), node_mass, spec)
         zeta = float(cdata["pair_par"][:, 3].max()) if cdata is not None else 0.0
         plan = mass_scaling.plan_fibre_scaling(pts, hexes, geo, material, node_mass, cdata, zeta, target,
                                                self.solver.dt_safety, fit=self.solver.fibre_scaling_fit)
@@ -325,7 +327,26 @@ class State:
         self.ts = TimeStep(target, self.ts.dt_critical, plan["dt_stable"], self.ts.element, 0.0, 0.0,
                            self.ts.dt_lsdyna, plan)
         self.dt = target
-        return dict(fib=fib, fib_par=par)
+        return self._free_fibres(fib, par, node_mass, spec)
+
+    @staticmethod
+    def _free_fibres(fib, par, node_mass, spec):
+        """fib, fib_par with its free flag, fib_inv: a fibre whose nodes are free in every component and carry
+        no nodal load (gravity aside) takes fibre_update_free, with M*_c^-1 r = inv (r + c_c sum(inv r))
+        (Sherman-Morrison of diag(m + beta_c) - beta_c / n 1 1^T: inv = 1 / (m + beta_c) in its rows, c_c =
+        beta_c / sum(m inv) in row FMAX), which spares the general update's per-node divisions and branches."""
+        ids = np.where(fib >= 0, fib, 0)
+        real = fib >= 0
+        m = np.where(real, node_mass[ids], 0.0)
+        free = (real[:, :, None] & ((spec["bc_kind"][ids] != 0) | (spec["load_scale"][ids] != 0))).sum(axis=(1, 2)) == 0
+        free &= (~real | (m > 0)).all(axis=1)
+        inv = np.zeros(fib.shape + (3,))
+        f, a = np.nonzero(real & free[:, None])
+        inv[f, a] = 1.0 / (m[f, a, None] + par[f, :3])
+        den = (m[:, :, None] * inv).sum(axis=1)
+        c = np.divide(par[:, :3], den, out=np.zeros_like(den), where=den > 0)
+        return dict(fib=fib, fib_par=np.column_stack([par, free.astype(float)]),
+                    fib_inv=np.concatenate([inv, c[:, None, :]], axis=1))
 
     # ---------------------------------------------------------------- user-facing accessors
     def positions(self):
@@ -1014,7 +1035,80 @@ def fibre_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 
 
 @ti.func
+def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r):
+    """The traced node groups' window sums (set_trace) of a fibre's nodes before their update: the
+    reactions f_int - f_ext (r = f_ext - f_int) and the positions."""
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            g = st.trace_grp[i]
+            if g >= 0:
+                acc = st.trace.shape[0] - 1
+                for c in ti.static(range(3)):
+                    st.trace[acc, 1 + 6 * g + c] -= r[a, c]
+                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
+
+
+@ti.func
 def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
+    """Central-difference update of fibre f's nodes from t to t + dt: fibre_update_free for a fibre whose
+    nodes are all free and unloaded (State._free_fibres), else fibre_update_general."""
+    if st.fib_par[f][4] > 0.0:
+        fibre_update_free(st, scatter, fw, f, t, dt, alpha)
+    else:
+        fibre_update_general(st, scatter, fw, f, t, dt, alpha)
+
+
+@ti.func
+def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
+    """fibre_update_general's update of a free, unloaded fibre, with its M*^-1 taken from fib_inv: per
+    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds."""
+    ids, inv = st.fib[f], st.fib_inv[f]
+    fg = st.gravity * curve_value(st, st.curve_ids[0], t)
+    h = 0.5 * alpha * dt
+    c_v, c_a = (1.0 - h) / (1.0 + h), dt / (1.0 + h)
+    r, fx, Vo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    m = ti.Vector.zero(ti.f64, fw)
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            m[a] = st.m[i]
+            fi, vi = node_force(st, scatter, i), st.v[i]
+            for c in ti.static(range(3)):
+                fx[a, c] = m[a] * fg[c]
+                r[a, c] = fx[a, c] - fi[c]
+                Vo[a, c] = vi[c]
+    trace_group_sums(st, fw, ids, r)
+    Vn, W = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    for c in ti.static(range(3)):
+        s = 0.0
+        for a in ti.static(range(fw)):      # padding slots: inv = r = 0
+            s += inv[a, c] * r[a, c]
+        qd, qs = 0.0, 0.0
+        for a in ti.static(range(fw)):
+            Vn[a, c] = c_v * Vo[a, c] + c_a * inv[a, c] * (r[a, c] + inv[FMAX, c] * s)
+            vbar = 0.5 * (Vo[a, c] + Vn[a, c])
+            W[a, 0] += fx[a, c] * vbar * dt
+            if alpha > 0.0:
+                qd += (m[a] + st.fib_par[f][c]) * vbar * vbar
+                qs += vbar
+        if alpha > 0.0:    # the damping's dissipation alpha vbar^T M* vbar (padding: m = vbar = 0)
+            n = 0
+            for a in ti.static(range(fw)):
+                if ids[a] >= 0:
+                    n += 1
+            W[0, 2] += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.v[i] = vi
+            st.x[i] = st.x[i] + dt * vi
+            st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
+
+
+@ti.func
+def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
     """Central-difference update of fibre f's nodes from t to t + dt, with the work it implies.
 
     Per component c the fibre's mass is M*_c = diag(m + beta_c) - beta_c / n 1 1^T (mass_scaling; a
@@ -1025,15 +1119,7 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
     alpha vbar^T M* vbar over the free and linked nodes.
     """
     ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, True)
-    for a in ti.static(range(fw)):    # the traced node groups' window sums (set_trace), before the update
-        i = ids[a]
-        if i >= 0:
-            g = st.trace_grp[i]
-            if g >= 0:
-                acc = st.trace.shape[0] - 1
-                for c in ti.static(range(3)):
-                    st.trace[acc, 1 + 6 * g + c] -= r[a, c]
-                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
+    trace_group_sums(st, fw, ids, r)
     # the nodes' velocities and bc kinds are read at once and the new velocities written at the end: an
     # access after a store reloads the array's address (the compiler cannot rule out aliasing)
     Vo, Vn = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)

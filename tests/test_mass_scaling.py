@@ -179,6 +179,41 @@ def test_body_linked_to_half_of_the_fibres_balances_energy_and_momentum():
     assert np.abs(np.interp(tb, ta, a) - b).max() < 0.01 * np.abs(a).max()
 
 
+def test_free_fibres_step_as_the_general_update_and_the_dense_mass_matrix():
+    """The free fibres' update (fib_inv, Sherman-Morrison of M*) against the general fibre update (every fibre
+    sent there) and against a dense solve M* a = f_ext - f_int: one damped step of a deformed, moving strip,
+    two elements through the thickness (three-node fibres), its x0 end held (those fibres stay general), a
+    nodal load on one fibre. Tolerances: round-off, 1e-12 of the largest velocity and work."""
+    m = strip(8, 2)
+    rng = np.random.default_rng(7)
+    x0 = m.points + 2e-5 * rng.standard_normal(m.points.shape)
+    v0 = 0.05 * rng.standard_normal(m.points.shape)
+    bc = [L.Gravity(), L.Fixed("x0"), L.NodalForce("x1", (0.0, 30.0, -50.0))]
+    sol = Solver(fibre_scaling_dt=3.0e-6, damping_alpha=200.0)
+    out = {}
+    for general in (False, True):
+        st = State(m, MAT, bc, sol)
+        par = st.fib_par.to_numpy()
+        if general:
+            par[:, 4] = 0.0
+            st.fib_par.from_numpy(par)
+        st.set_positions(x0)
+        st.set_velocities(v0)
+        r = -st.internal_forces() + st.node_mass[:, None] * np.array([0.0, 0.0, -9.81])
+        st.advance(1)
+        out[general] = st.velocities(), st.w_node.to_numpy(), par[:, 4] > 0, st.fib.to_numpy(), par
+    (v, w, free, fib, par), (v_g, w_g, _, _, _) = out[False], out[True]
+    assert 0 < free.sum() < len(free)          # both updates in the run
+    assert np.abs(v - v_g).max() < 1e-12 * np.abs(v).max()
+    assert np.abs(w - w_g).max() < 1e-12 * np.abs(w).max()
+    M = ms.mass_matrix(st.node_mass, fib, par[:, :3]).toarray()
+    a = np.linalg.solve(M, r.ravel()).reshape(-1, 3)    # exact for the free fibres: M* is a block per fibre
+    h = 0.5 * sol.damping_alpha * st.dt
+    expect = ((1 - h) * (v0 - 0.5 * st.dt * a) + st.dt * a) / (1 + h)
+    nodes = fib[free][fib[free] >= 0]
+    assert np.abs(v[nodes] - expect[nodes]).max() < 1e-12 * np.abs(v).max()
+
+
 def test_unreachable_or_mode_moving_targets_are_refused_or_fitted():
     m = strip(8, 1)
     with pytest.raises(ValueError, match=r"fibre_scaling_dt=.*above what the in-plane mesh"):
