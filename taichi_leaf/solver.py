@@ -241,7 +241,9 @@ class State:
             tgt=tgt, inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=np.zeros((n_rows, 3)),
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
-            w_node=zeros3,   # per-node work: external, prescribed motion, damping (no atomics in the loop)
+            # per-node work: external, prescribed motion, damping (no atomics in the loop; only their sums are
+            # read, and a free fibre keeps its nodes' in its first node's row: fibre_update_free)
+            w_node=zeros3,
             curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1),
             sums=np.zeros(N_SUMS + 3))   # + rigid-body work accumulators (see bodies_step)
         nb = len(spec["rb_par"])
@@ -863,13 +865,19 @@ def gathered_force(st: ti.template(), scatter: ti.template(), i):
 
 
 @ti.func
-def node_force(st: ti.template(), scatter: ti.template(), i):
-    """gathered_force of node i; clears its rows for the next step."""
-    fi = gathered_force(st, scatter, i)
+def clear_force_rows(st: ti.template(), scatter: ti.template(), i):
+    """Zero node i's force row and its extra rows for the next step."""
     st.f[i] = ti.Vector.zero(ti.f64, 3)
     if ti.static(scatter >= 2):
         for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
             st.f[st.inc[k]] = ti.Vector.zero(ti.f64, 3)
+
+
+@ti.func
+def node_force(st: ti.template(), scatter: ti.template(), i):
+    """gathered_force of node i; clears its rows for the next step."""
+    fi = gathered_force(st, scatter, i)
+    clear_force_rows(st, scatter, i)
     return fi
 
 
@@ -927,10 +935,11 @@ def body_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
         if b >= 0:
             f = external_force(st, i, t) - gathered_force(st, scatter, i)
             st.rb[b][2] += component(f, ti.cast(st.rb_par[b][2], ti.i32))
-    for f in range(st.fib.shape[0]):
-        b, force = fibre_body_force(st, scatter, fw, f, t, dt)
-        if b >= 0:
-            st.rb[b][2] += force
+    if ti.static(fw > 1):    # one-node fibres add nothing to a body beyond their node's force (the links')
+        for f in range(st.fib.shape[0]):
+            b, force = fibre_body_force(st, scatter, fw, f, t, dt)
+            if b >= 0:
+                st.rb[b][2] += force
     ti.loop_config(serialize=True)   # a few bodies / links: a thread-pool dispatch costs more
     for s in range(st.sd.shape[0]):
         P, va, vb, a, b, _ = spring_damper(st, s, t, dt)
@@ -1035,9 +1044,9 @@ def fibre_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 
 
 @ti.func
-def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r):
+def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r, X):
     """The traced node groups' window sums (set_trace) of a fibre's nodes before their update: the
-    reactions f_int - f_ext (r = f_ext - f_int) and the positions."""
+    reactions f_int - f_ext (r = f_ext - f_int) and the positions X (fw x 3)."""
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
@@ -1046,7 +1055,7 @@ def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r):
                 acc = st.trace.shape[0] - 1
                 for c in ti.static(range(3)):
                     st.trace[acc, 1 + 6 * g + c] -= r[a, c]
-                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
+                    st.trace[acc, 4 + 6 * g + c] += X[a, c]
 
 
 @ti.func
@@ -1062,24 +1071,28 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 @ti.func
 def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
     """fibre_update_general's update of a free, unloaded fibre, with its M*^-1 taken from fib_inv: per
-    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds."""
+    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds. Every load comes
+    before the first store (after a store the compiler reloads each array's address: it cannot rule out
+    aliasing), and the fibre's work goes into its first node's accumulators (only their sum is read)."""
     ids, inv = st.fib[f], st.fib_inv[f]
     fg = st.gravity * curve_value(st, st.curve_ids[0], t)
     h = 0.5 * alpha * dt
     c_v, c_a = (1.0 - h) / (1.0 + h), dt / (1.0 + h)
-    r, fx, Vo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    r, fx = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    Vo, Xo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
     m = ti.Vector.zero(ti.f64, fw)
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
             m[a] = st.m[i]
-            fi, vi = node_force(st, scatter, i), st.v[i]
+            fi, vi, xi = gathered_force(st, scatter, i), st.v[i], st.x[i]
             for c in ti.static(range(3)):
                 fx[a, c] = m[a] * fg[c]
                 r[a, c] = fx[a, c] - fi[c]
-                Vo[a, c] = vi[c]
-    trace_group_sums(st, fw, ids, r)
-    Vn, W = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+                Vo[a, c], Xo[a, c] = vi[c], xi[c]
+    w0 = st.w_node[ids[0]]
+    Vn = ti.Matrix.zero(ti.f64, fw, 3)
+    w_ext, w_damp = 0.0, 0.0
     for c in ti.static(range(3)):
         s = 0.0
         for a in ti.static(range(fw)):      # padding slots: inv = r = 0
@@ -1088,7 +1101,7 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
         for a in ti.static(range(fw)):
             Vn[a, c] = c_v * Vo[a, c] + c_a * inv[a, c] * (r[a, c] + inv[FMAX, c] * s)
             vbar = 0.5 * (Vo[a, c] + Vn[a, c])
-            W[a, 0] += fx[a, c] * vbar * dt
+            w_ext += fx[a, c] * vbar * dt
             if alpha > 0.0:
                 qd += (m[a] + st.fib_par[f][c]) * vbar * vbar
                 qs += vbar
@@ -1097,14 +1110,15 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
             for a in ti.static(range(fw)):
                 if ids[a] >= 0:
                     n += 1
-            W[0, 2] += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
+            w_damp += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
+    trace_group_sums(st, fw, ids, r, Xo)
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
-            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
-            st.v[i] = vi
-            st.x[i] = st.x[i] + dt * vi
-            st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
+            clear_force_rows(st, scatter, i)
+            st.v[i] = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.x[i] = ti.Vector([Xo[a, 0] + dt * Vn[a, 0], Xo[a, 1] + dt * Vn[a, 1], Xo[a, 2] + dt * Vn[a, 2]])
+    st.w_node[ids[0]] = w0 + ti.Vector([w_ext, 0.0, w_damp])
 
 
 @ti.func
@@ -1119,7 +1133,13 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
     alpha vbar^T M* vbar over the free and linked nodes.
     """
     ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, True)
-    trace_group_sums(st, fw, ids, r)
+    X = ti.Matrix.zero(ti.f64, fw, 3)
+    for a in ti.static(range(fw)):
+        if ids[a] >= 0:
+            xi = st.x[ids[a]]
+            for c in ti.static(range(3)):
+                X[a, c] = xi[c]
+    trace_group_sums(st, fw, ids, r, X)
     # the nodes' velocities and bc kinds are read at once and the new velocities written at the end: an
     # access after a store reloads the array's address (the compiler cannot rule out aliasing)
     Vo, Vn = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
@@ -1188,7 +1208,7 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
             st.v[i] = vi
             # plain adds: a node is one fibre's (+= in a parallel loop would be three atomics: 0.9x the whole
             # parallel step at 1e5 elements)
-            st.x[i] = st.x[i] + dt * vi
+            st.x[i] = ti.Vector([X[a, 0], X[a, 1], X[a, 2]]) + dt * vi
             st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
 
 

@@ -205,6 +205,8 @@ def test_free_fibres_step_as_the_general_update_and_the_dense_mass_matrix():
     (v, w, free, fib, par), (v_g, w_g, _, _, _) = out[False], out[True]
     assert 0 < free.sum() < len(free)          # both updates in the run
     assert np.abs(v - v_g).max() < 1e-12 * np.abs(v).max()
+    # a free fibre's work sits in its first node's row: compare the fibres' sums
+    w, w_g = (np.where(fib[:, :, None] >= 0, ww[fib], 0.0).sum(axis=1) for ww in (w, w_g))
     assert np.abs(w - w_g).max() < 1e-12 * np.abs(w).max()
     M = ms.mass_matrix(st.node_mass, fib, par[:, :3]).toarray()
     a = np.linalg.solve(M, r.ravel()).reshape(-1, 3)    # exact for the free fibres: M* is a block per fibre
