@@ -337,11 +337,11 @@ class State:
         no nodal load (gravity aside) takes fibre_update_free, with M*_c^-1 r = inv (r + c_c sum(inv r))
         (Sherman-Morrison of diag(m + beta_c) - beta_c / n 1 1^T: inv = 1 / (m + beta_c) in its rows, c_c =
         beta_c / sum(m inv) in row FMAX), which spares the general update's per-node divisions and branches."""
-        ids = np.where(fib >= 0, fib, 0)
         real = fib >= 0
+        ids = np.where(real, fib, 0)
         m = np.where(real, node_mass[ids], 0.0)
-        free = (real[:, :, None] & ((spec["bc_kind"][ids] != 0) | (spec["load_scale"][ids] != 0))).sum(axis=(1, 2)) == 0
-        free &= (~real | (m > 0)).all(axis=1)
+        held_or_loaded = (spec["bc_kind"][ids] != 0) | (spec["load_scale"][ids] != 0)      # (fibres, FMAX, 3)
+        free = ~(real[:, :, None] & held_or_loaded).any(axis=(1, 2)) & (~real | (m > 0)).all(axis=1)
         inv = np.zeros(fib.shape + (3,))
         f, a = np.nonzero(real & free[:, None])
         inv[f, a] = 1.0 / (m[f, a, None] + par[f, :3])
@@ -865,19 +865,13 @@ def gathered_force(st: ti.template(), scatter: ti.template(), i):
 
 
 @ti.func
-def clear_force_rows(st: ti.template(), scatter: ti.template(), i):
-    """Zero node i's force row and its extra rows for the next step."""
+def node_force(st: ti.template(), scatter: ti.template(), i):
+    """gathered_force of node i; clears its rows for the next step."""
+    fi = gathered_force(st, scatter, i)
     st.f[i] = ti.Vector.zero(ti.f64, 3)
     if ti.static(scatter >= 2):
         for k in range(st.inc_ptr[i], st.inc_ptr[i + 1]):
             st.f[st.inc[k]] = ti.Vector.zero(ti.f64, 3)
-
-
-@ti.func
-def node_force(st: ti.template(), scatter: ti.template(), i):
-    """gathered_force of node i; clears its rows for the next step."""
-    fi = gathered_force(st, scatter, i)
-    clear_force_rows(st, scatter, i)
     return fi
 
 
@@ -1044,9 +1038,9 @@ def fibre_forces(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 
 
 @ti.func
-def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r, X):
+def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r):
     """The traced node groups' window sums (set_trace) of a fibre's nodes before their update: the
-    reactions f_int - f_ext (r = f_ext - f_int) and the positions X (fw x 3)."""
+    reactions f_int - f_ext (r = f_ext - f_int) and the positions."""
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
@@ -1055,7 +1049,7 @@ def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r, X):
                 acc = st.trace.shape[0] - 1
                 for c in ti.static(range(3)):
                     st.trace[acc, 1 + 6 * g + c] -= r[a, c]
-                    st.trace[acc, 4 + 6 * g + c] += X[a, c]
+                    st.trace[acc, 4 + 6 * g + c] += st.x[i][c]
 
 
 @ti.func
@@ -1071,54 +1065,54 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 @ti.func
 def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
     """fibre_update_general's update of a free, unloaded fibre, with its M*^-1 taken from fib_inv: per
-    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds. Every load comes
-    before the first store (after a store the compiler reloads each array's address: it cannot rule out
-    aliasing), and the fibre's work goes into its first node's accumulators (only their sum is read)."""
+    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds. The fibre's work
+    goes into its first node's accumulators (only their sum is read): fewer stores, each of which makes the
+    compiler reload the arrays' addresses (it cannot rule out aliasing)."""
     ids, inv = st.fib[f], st.fib_inv[f]
     fg = st.gravity * curve_value(st, st.curve_ids[0], t)
     h = 0.5 * alpha * dt
     c_v, c_a = (1.0 - h) / (1.0 + h), dt / (1.0 + h)
-    r, fx = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
-    Vo, Xo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
+    r, fx, Vo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
     m = ti.Vector.zero(ti.f64, fw)
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
             m[a] = st.m[i]
-            fi, vi, xi = gathered_force(st, scatter, i), st.v[i], st.x[i]
+            fi, vi = node_force(st, scatter, i), st.v[i]
             for c in ti.static(range(3)):
                 fx[a, c] = m[a] * fg[c]
                 r[a, c] = fx[a, c] - fi[c]
-                Vo[a, c], Xo[a, c] = vi[c], xi[c]
-    w0 = st.w_node[ids[0]]
+                Vo[a, c] = vi[c]
+    trace_group_sums(st, fw, ids, r)
     Vn = ti.Matrix.zero(ti.f64, fw, 3)
     w_ext, w_damp = 0.0, 0.0
     for c in ti.static(range(3)):
         s = 0.0
         for a in ti.static(range(fw)):      # padding slots: inv = r = 0
             s += inv[a, c] * r[a, c]
-        qd, qs = 0.0, 0.0
         for a in ti.static(range(fw)):
             Vn[a, c] = c_v * Vo[a, c] + c_a * inv[a, c] * (r[a, c] + inv[FMAX, c] * s)
-            vbar = 0.5 * (Vo[a, c] + Vn[a, c])
-            w_ext += fx[a, c] * vbar * dt
-            if alpha > 0.0:
+            w_ext += fx[a, c] * (Vo[a, c] + Vn[a, c])
+    w_ext *= 0.5 * dt
+    if alpha > 0.0:    # the damping's dissipation alpha vbar^T M* vbar (padding: m = vbar = 0)
+        n = 0
+        for a in ti.static(range(fw)):
+            if ids[a] >= 0:
+                n += 1
+        for c in ti.static(range(3)):
+            qd, qs = 0.0, 0.0
+            for a in ti.static(range(fw)):
+                vbar = 0.5 * (Vo[a, c] + Vn[a, c])
                 qd += (m[a] + st.fib_par[f][c]) * vbar * vbar
                 qs += vbar
-        if alpha > 0.0:    # the damping's dissipation alpha vbar^T M* vbar (padding: m = vbar = 0)
-            n = 0
-            for a in ti.static(range(fw)):
-                if ids[a] >= 0:
-                    n += 1
             w_damp += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
-    trace_group_sums(st, fw, ids, r, Xo)
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
-            clear_force_rows(st, scatter, i)
-            st.v[i] = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
-            st.x[i] = ti.Vector([Xo[a, 0] + dt * Vn[a, 0], Xo[a, 1] + dt * Vn[a, 1], Xo[a, 2] + dt * Vn[a, 2]])
-    st.w_node[ids[0]] = w0 + ti.Vector([w_ext, 0.0, w_damp])
+            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.v[i] = vi
+            st.x[i] = st.x[i] + dt * vi
+    st.w_node[ids[0]] = st.w_node[ids[0]] + ti.Vector([w_ext, 0.0, w_damp])
 
 
 @ti.func
@@ -1133,13 +1127,7 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
     alpha vbar^T M* vbar over the free and linked nodes.
     """
     ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, True)
-    X = ti.Matrix.zero(ti.f64, fw, 3)
-    for a in ti.static(range(fw)):
-        if ids[a] >= 0:
-            xi = st.x[ids[a]]
-            for c in ti.static(range(3)):
-                X[a, c] = xi[c]
-    trace_group_sums(st, fw, ids, r, X)
+    trace_group_sums(st, fw, ids, r)
     # the nodes' velocities and bc kinds are read at once and the new velocities written at the end: an
     # access after a store reloads the array's address (the compiler cannot rule out aliasing)
     Vo, Vn = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
@@ -1208,7 +1196,7 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
             st.v[i] = vi
             # plain adds: a node is one fibre's (+= in a parallel loop would be three atomics: 0.9x the whole
             # parallel step at 1e5 elements)
-            st.x[i] = ti.Vector([X[a, 0], X[a, 1], X[a, 2]]) + dt * vi
+            st.x[i] = st.x[i] + dt * vi
             st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
 
 
