@@ -349,14 +349,15 @@ def contact_force(st: ti.template(), k, dt, commit):
             par = st.pair_par[st.sl_pair[k]]
             kn = w * st.seg_eps[s] * st.sl_area[k]
             vm = ti.Vector.zero(ti.f64, 3)
-            mm = 0.0
             for a in ti.static(range(4)):
                 vm += N[a] * st.v[st.seg_nodes[s][a]]
-                mm += N[a] * st.m[st.seg_nodes[s][a]]
             vrel = st.v[i] - vm
             vn = vrel.dot(n)
             fn = -kn * g
             if par[3] > 0.0:   # viscous damping, a fraction of critical for the two masses on the spring
+                mm = 0.0
+                for a in ti.static(range(4)):
+                    mm += N[a] * st.m[st.seg_nodes[s][a]]
                 meff = st.m[i] * mm / (st.m[i] + mm)
                 fd = -par[3] * 2.0 * ti.sqrt(kn * meff) * vn
                 fd = ti.max(fd, -fn)   # damping may not pull the surfaces together
