@@ -153,8 +153,8 @@ class StatePack:
         pair_par=(ti.types.vector(5, ti.f64), 1), sl_seg=(ti.i32, 1), sl_xi=(ti.types.vector(2, ti.f64), 1),
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1),
         sl_work=(ti.types.vector(2, ti.f64), 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
-        # through-thickness fibres (node ids, -1 padded) and their (beta_x, beta_y, beta_z, linked body + 1)
-        # (beta_x, beta_y, beta_z, linked body + 1, 1 if free: State._free_fibres) and the free ones' M*^-1
+        # through-thickness fibres (node ids, -1 padded), their (beta_x, beta_y, beta_z, linked body + 1, 1 if
+        # free: State._free_fibres) and the free ones' M*^-1
         fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(5, ti.f64), 1),
         fib_inv=(ti.types.matrix(FMAX + 1, 3, ti.f64), 1),
         # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
@@ -1053,6 +1053,18 @@ def trace_group_sums(st: ti.template(), fw: ti.template(), ids, r):
 
 
 @ti.func
+def move_fibre_nodes(st: ti.template(), fw: ti.template(), ids, Vn, dt):
+    """A fibre's new velocities Vn (fw x 3) into v, and x += dt v, with plain adds: a node is one fibre's
+    (+= in a parallel loop would be three atomics: 0.9x the whole parallel step at 1e5 elements)."""
+    for a in ti.static(range(fw)):
+        i = ids[a]
+        if i >= 0:
+            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
+            st.v[i] = vi
+            st.x[i] = st.x[i] + dt * vi
+
+
+@ti.func
 def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
     """Central-difference update of fibre f's nodes from t to t + dt: fibre_update_free for a fibre whose
     nodes are all free and unloaded (State._free_fibres), else fibre_update_general."""
@@ -1106,12 +1118,7 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
                 qd += (m[a] + st.fib_par[f][c]) * vbar * vbar
                 qs += vbar
             w_damp += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
-    for a in ti.static(range(fw)):
-        i = ids[a]
-        if i >= 0:
-            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
-            st.v[i] = vi
-            st.x[i] = st.x[i] + dt * vi
+    move_fibre_nodes(st, fw, ids, Vn, dt)
     st.w_node[ids[0]] = st.w_node[ids[0]] + ti.Vector([w_ext, 0.0, w_damp])
 
 
@@ -1189,15 +1196,11 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
                     qs += vbar
                 Vn[a, c] = vn[a]
         W[0, 2] += alpha * (qd - q * qs * qs) * dt
+    move_fibre_nodes(st, fw, ids, Vn, dt)
     for a in ti.static(range(fw)):
         i = ids[a]
         if i >= 0:
-            vi = ti.Vector([Vn[a, 0], Vn[a, 1], Vn[a, 2]])
-            st.v[i] = vi
-            # plain adds: a node is one fibre's (+= in a parallel loop would be three atomics: 0.9x the whole
-            # parallel step at 1e5 elements)
-            st.x[i] = st.x[i] + dt * vi
-            st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])
+            st.w_node[i] = st.w_node[i] + ti.Vector([W[a, 0], W[a, 1], W[a, 2]])   # plain adds, as below
 
 
 @ti.func
