@@ -67,8 +67,8 @@ class Solver:
     energy_every: steps between energy samples (and instability checks).
     contact_search_every: steps between contact bucket searches (LS-DYNA BSORT).
     contact_skip_speed: bound (m/s) on how fast an open contact node closes on its segment: a node open
-        by more than contact_skip_speed x dt x contact_search_every is not projected again until the next
-        search (inf: every node every step).
+        by d is not projected again for d / (contact_skip_speed x dt) - 2 steps, nor beyond the next search
+        (inf: every node every step).
     """
 
     dt: float = None

@@ -150,8 +150,8 @@ def compile_contact(mesh, pairs, material, vol):
                 seen.add(name)
                 node_area += _tributary_area(points, faces)
         fr = pair.friction
-        # (mu_s, mu_k, gamma, damping fraction, skip gap): the State sets the gap beyond which a node that
-        # was open skips its projection until the next search (contact_force)
+        # (mu_s, mu_k, gamma, damping fraction, 1 / (closing bound per step)): the State sets the last, from
+        # which an open node's projections are skipped (open_steps)
         params.append((fr.mu_s, fr.mu_k, fr.gamma, pair.damping_percent / 100.0, 0.0))
         passes = [(fa, fb, pair.b), (fb, fa, pair.a)] if pair.symmetric else [(fa, fb, pair.b)]
         for pass_id, (slave_faces, master_faces, master_name) in enumerate(passes):
@@ -270,29 +270,41 @@ def search_slave(st: ti.template(), k):
     # contact opens): nodes on shared edges switch segments between searches
     st.sl_seg[k] = best
     st.sl_xi[k] = ti.Vector([best_xi, best_eta])
-    # state 3: outside by more than the pair's skip gap (the distance it can close until the next search):
-    # contact_force leaves it alone until then
+    # a node open by more than it can close in the next steps skips their projections (open_steps)
     st.sl_state[k] = 0
     if best >= 0:
         p, t1, t2, N = quad_point(st, best, best_xi, best_eta)
         g = (xs - p).dot(t1.cross(t2).normalized())
-        if g > st.pair_par[st.sl_pair[k]][4]:
-            st.sl_state[k] = 3
+        n = open_steps(g, st.pair_par[st.sl_pair[k]][4])
+        if n >= 2:
+            st.sl_state[k] = -n
             st.sl_gap[k] = g
             st.sl_fn[k] = 0.0
             st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)
 
 
 @ti.func
-def contact_frame(st: ti.template(), k, commit):
-    """Projection of slave k on its segment: (gap, normal, shape values); gap > 0 when apart.
+def open_steps(d, steps_per_m):
+    """Steps after this one in which a node open by d stays open: it closes by at most
+    Solver.contact_skip_speed x dt = 1 / steps_per_m a step, so n < d steps_per_m (one step of margin).
+
+    A node in sl_state -n (n >= 2) is left alone n - 1 steps (open for sure: no force, no projection); at
+    -1 it is projected again, with three Gauss-Newton iterations (its warm start is n steps old)."""
+    return ti.cast(ti.min(d * steps_per_m, 1.0e9), ti.i32) - 1
+
+
+@ti.func
+def contact_frame(st: ti.template(), k, commit, stale):
+    """Projection of slave k on its segment (one Gauss-Newton iteration from the last step's point, three
+    if ``stale``: from a point several steps old): (gap, normal, shape values, ...); gap > 0 when apart.
 
     Beyond the master surface's edge the closest point sits on the rim, off by ``o`` sideways; there the
     penalty fades smoothly, w = (1 - (o / delta)^2)^2 (delta = RIM_FADE x the segment size), and the
     potential 1/2 w k g^2 adds the sideways force -1/2 k g^2 dw/do. Without the fade a node crossing the
     rim while pressed would drop (or gain) its contact energy at once; with a kink in w nodes sitting on
-    the rim chatter. Returns (gap, normal, shape values, w, -dw/do times the sideways unit vector); beyond
-    the fade the gap is +inf.
+    the rim chatter. Returns (gap, normal, shape values, w, -dw/do times the sideways unit vector, the
+    distance the node must close before it can touch: max(normal gap, o - delta)); beyond the fade the gap
+    is +inf.
     """
     s = st.sl_seg[k]
     xs = st.x[st.sl_node[k]]
@@ -300,6 +312,9 @@ def contact_frame(st: ti.template(), k, commit):
     # where Gauss-Newton converges quadratically, so one iteration is enough (a second cost 30 % of the
     # contact force; the search does 4 iterations from the centre)
     xi0 = st.sl_xi[k]
+    if stale:
+        xi1, eta1, _p, _t1, _t2, _N = project(st, s, xs, xi0[0], xi0[1], 2)
+        xi0 = ti.Vector([xi1, eta1])
     xi, eta, p, t1, t2, N = project(st, s, xs, xi0[0], xi0[1], 1)
     if commit:      # an evaluation at the current state leaves the warm start of the next step alone
         st.sl_xi[k] = ti.Vector([xi, eta])
@@ -313,19 +328,20 @@ def contact_frame(st: ti.template(), k, commit):
     dw = ti.Vector.zero(ti.f64, 3)   # -dw/do along the sideways direction
     if o > 0.0:
         dw = (4.0 * r * (1.0 - r * r) / delta) * side / o
+    apart = ti.max(g, o - delta)
     if r >= 1.0:
         g = 1.0e30
     st.sl_gap[k] = g
     st.sl_n[k] = n
     st.sl_w[k] = w
-    return g, n, N, w, dw
+    return g, n, N, w, dw, apart
 
 
 @ti.func
 def contact_gap(st: ti.template(), k):
     st.sl_gap[k] = 1.0e30
     if st.sl_seg[k] >= 0:
-        contact_frame(st, k, 1)
+        contact_frame(st, k, 1, 0)
 
 
 @ti.func
@@ -334,17 +350,18 @@ def contact_force(st: ti.template(), k, dt, commit):
 
     commit = 1 in the step loop (the stick force, friction and damping work advance); 0 for an
     evaluation at the current state (start, energy sample) that must leave the history alone.
-    A node the search found outside by more than the pair's skip gap (state 3, see search_slave) is left
-    alone until the next search.
+    A node open by more than it can close in the next steps (sl_state < 0, open_steps) is left alone
+    until then.
     """
     s = st.sl_seg[k]
     fn = 0.0
+    old = st.sl_state[k]
     state = 0
-    if st.sl_state[k] == 3:
-        state = 3
+    if old <= -2 or (old == -1 and commit == 0):
+        state = old + commit
     elif s >= 0:
         i = st.sl_node[k]
-        g, n, N, w, dw = contact_frame(st, k, commit)
+        g, n, N, w, dw, apart = contact_frame(st, k, commit, old == -1)
         if g < 0.0:
             par = st.pair_par[st.sl_pair[k]]
             kn = w * st.seg_eps[s] * st.sl_area[k]
@@ -390,6 +407,9 @@ def contact_force(st: ti.template(), k, dt, commit):
                 ti.atomic_add(st.f[st.seg_nodes[s][a]], N[a] * fs)
         elif commit:
             st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)
+            steps = open_steps(apart, st.pair_par[st.sl_pair[k]][4])
+            if steps >= 2:
+                state = -steps
     else:
         st.sl_gap[k] = 1.0e30
     st.sl_fn[k] = fn

@@ -1,8 +1,8 @@
 """Per-step profile of a State: what a time step of the fused loop spends on each part.
 
 Each part runs alone in a serial loop of its own kernel (the fused loop's structure) for the same number
-of steps: element forces, contact forces (one evaluation per slave, history untouched), the contact search
-(per call, divided by the search interval), rigid bodies, the fibre (node) updates; the whole step is
+of steps: element forces, contact forces (the step loop's evaluation of every slave: stick forces and skip
+countdowns advance), the contact search (per call, divided by the search interval), rigid bodies, the fibre (node) updates; the whole step is
 ``State.advance``. The parts that change the state run on it and the state is restored afterwards.
 """
 
@@ -28,7 +28,7 @@ def _contact(st: Pack, scatter: ti.template(), ndt: ti.types.vector(2, ti.f64)):
     ti.loop_config(serialize=True)
     for _ in range(ti.cast(ndt[0], ti.i32)):
         for k in range(st.sl_node.shape[0]):
-            contact_force(st, k, ndt[1], 0)
+            contact_force(st, k, ndt[1], 1)
 
 
 @ti.kernel

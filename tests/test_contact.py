@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from taichi_leaf import loads, mesh as meshmod
+from taichi_leaf import contact, loads, mesh as meshmod
 from taichi_leaf.config import Material, Solver
 from taichi_leaf.contact import ContactPair, Friction, friction_coefficient, friction_presets
 from taichi_leaf.solver import State, relax, run
@@ -272,8 +272,10 @@ def test_hysteresis_loop_area_grows_with_mu_and_equals_friction_energy():
     assert abs(loops[0.0]) < 0.01 * loops[0.1] < loops[0.1] < loops[0.3]
 
 
-def _closest_on_quads(points, quads, xs, iters=8):
-    """Brute force: distance from each point xs to each bilinear quad (clamped Gauss-Newton), (n, m)."""
+def _closest_on_quads(points, quads, xs, iters=8, signed=False):
+    """Brute force: distance from each point xs to each bilinear quad (clamped Gauss-Newton), (n, m); with
+    ``signed`` how far each point is from touching the nearest quad, (n,): its gap (> 0 on the side the
+    normal points to) or, beside the quad beyond the penalty's rim fade, the sideways distance to the fade."""
     P = points[quads]                                            # (m, 4, 3)
     xi = np.zeros((len(xs), len(quads)))
     eta = np.zeros_like(xi)
@@ -291,7 +293,21 @@ def _closest_on_quads(points, quads, xs, iters=8):
         xi = np.clip(xi + (a22 * b1 - a12 * b2) / det, -1, 1)
         eta = np.clip(eta + (a11 * b2 - a12 * b1) / det, -1, 1)
     N = 0.25 * np.stack([(1 - xi) * (1 - eta), (1 + xi) * (1 - eta), (1 + xi) * (1 + eta), (1 - xi) * (1 + eta)], -1)
-    return np.linalg.norm(xs[:, None] - np.einsum("nma,mai->nmi", N, P), axis=-1)
+    d = xs[:, None] - np.einsum("nma,mai->nmi", N, P)
+    if not signed:
+        return np.linalg.norm(d, axis=-1)
+    dxi = 0.25 * np.stack([-(1 - eta), 1 - eta, 1 + eta, -(1 + eta)], -1)
+    deta = 0.25 * np.stack([-(1 - xi), -(1 + xi), 1 + xi, 1 - xi], -1)
+    n = np.cross(np.einsum("nma,mai->nmi", dxi, P), np.einsum("nma,mai->nmi", deta, P))
+    nearest = np.argmin(np.linalg.norm(d, axis=-1), axis=1)
+    rows = np.arange(len(xs))
+    n = n[rows, nearest] / np.linalg.norm(n[rows, nearest], axis=-1, keepdims=True)
+    d = d[rows, nearest]
+    g = (d * n).sum(-1)
+    size = np.linalg.norm(np.einsum("nma,mai->nmi", dxi, P), axis=-1) + np.linalg.norm(np.einsum("nma,mai->nmi", deta, P), axis=-1)
+    # beside the surface beyond the rim fade (contact_frame) no force acts: as open as a positive gap
+    o = np.linalg.norm(d - g[:, None] * n, axis=-1)
+    return np.maximum(g, o - contact.RIM_FADE * size[rows, nearest])
 
 
 def test_grid_search_finds_the_nearest_segment_like_brute_force():
@@ -320,13 +336,20 @@ def test_grid_search_finds_the_nearest_segment_like_brute_force():
             assert far.min() >= cd["grid_cell"] * (1 - 1e-12)   # the search radius is one grid cell
 
 
-def test_warm_started_projection_follows_the_closest_point_while_sliding():
+@pytest.mark.parametrize("skip_speed", [math.inf, 5.0, 0.02])
+def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_speed):
     """Between searches every step projects a slave on its segment by one Gauss-Newton iteration from the
     last step's point (contact_frame): a node moves ~1e-4 of a segment per step, where the iteration
     converges quadratically (with no iteration this test fails). The upper wavy surface slides rigidly at 5 m/s (3.6e-4 of a 10 mm segment per
     step) over the fixed lower one for 1,500 steps with a search every 50: the gaps then equal the converged
     closest-point distances (numpy, 8 iterations from the centre) to round-off (1e-12 m against gaps of
-    1e-4 m: the in-plane error of the point, ~1e-7 of a segment, enters the distance only squared)."""
+    1e-4 m: the in-plane error of the point, ~1e-7 of a segment, enters the distance only squared).
+
+    contact_skip_speed: inf projects every node every step. 5 m/s (the default; the waves close at up to
+    ~0.6 m/s) skips open nodes (open_steps): every skipped node is open against the numpy closest point
+    of the whole master surface, and the nodes projected after a skip (three iterations from a warm start
+    up to 50 steps old) are exact as well. 0.02 m/s, below the closing speed, must be caught skipping
+    nodes that have pressed into the surface: the check can fail."""
     lower = meshmod.box_mesh(0.08, 0.06, 0.004, 8, 6, 1, origin=(0, 0, -0.004))
     upper = meshmod.box_mesh(0.05, 0.04, 0.004, 7, 5, 1, origin=(0.013, 0.011, 0.0))
     for part in (lower, upper):
@@ -334,17 +357,34 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding():
     m = meshmod.merge(lower=lower, upper=upper)
     slide = loads.Curve((0.0, 1.0), (1.0, 1.0))
     st = State(m, MAT, [loads.Fixed("lower"), loads.Velocity("upper", "x", slide, scale=5.0),
-                        loads.Fixed("upper", "yz")], Solver(contact_search_every=50),
+                        loads.Fixed("upper", "yz")], Solver(contact_search_every=50, contact_skip_speed=skip_speed),
                contact=[ContactPair("upper.z0", "lower.z1")])
-    st.advance(1500)
+    cd = st.contact_data
+    closest_gap, skips = np.inf, 0
+    for _ in range(50):                  # 30 steps at a time: every phase of the search interval
+        st.advance(30)
+        seg, state, pts = st.sl_seg.to_numpy(), st.sl_state.to_numpy(), st.positions()
+        skipped = np.where((seg >= 0) & (state < 0))[0]
+        skips += len(skipped)
+        for t in np.unique(cd["sl_target"][skipped]):      # per pass: against its master surface
+            on = skipped[cd["sl_target"][skipped] == t]
+            closest_gap = min(closest_gap, _closest_on_quads(pts, cd["seg_nodes"][cd["seg_set"] == t],
+                                                             pts[cd["sl_node"][on]], signed=True).min())
+    print(f'skip_speed {skip_speed}: closest gap of a skipped node {closest_gap:.3g} m, skipped share {skips / (50 * len(seg)):.2f}')
+    if skip_speed == math.inf:
+        assert skips == 0
+    elif skip_speed > 0.6:
+        assert skips > 0.3 * 50 * len(seg) and closest_gap > 0.0           # many skipped, each open for sure
+    else:
+        assert closest_gap < -1e-6                                          # pressed in, unseen
+        return
     st.energies()                        # evaluates the contacts at this state from the stored points
-    cd, seg, gap = st.contact_data, st.sl_seg.to_numpy(), st.sl_gap.to_numpy()
+    seg, gap, state, pts = st.sl_seg.to_numpy(), st.sl_gap.to_numpy(), st.sl_state.to_numpy(), st.positions()
     # projected this step and inside its segment (beyond a rim the gap is the normal part of the distance
     # only, and the rim fade w = (1 - (o / delta)^2)^2 falls by ~1e-2 there; inside, the point's in-plane
     # error o keeps 1 - w near 1e-12)
-    k = np.where((seg >= 0) & (st.sl_state.to_numpy() != 3) & (st.sl_w.to_numpy() > 1.0 - 1e-6))[0]
-    assert len(k) > 0.3 * len(seg)
-    pts = st.positions()
+    k = np.where((seg >= 0) & (state >= 0) & (st.sl_w.to_numpy() > 1.0 - 1e-6))[0]
+    assert len(k) > (0.3 if skip_speed == math.inf else 0.1) * len(seg)
     exact = _closest_on_quads(pts, cd["seg_nodes"][seg[k]], pts[cd["sl_node"][k]])[np.arange(len(k)), np.arange(len(k))]
     assert np.abs(gap[k]).max() > 1e-5                                      # the surfaces part and press
     assert np.allclose(np.abs(gap[k]), exact, rtol=1e-9, atol=1e-12)
