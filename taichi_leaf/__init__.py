@@ -17,6 +17,31 @@ _ARCHES = ("cpu", "gpu", "cuda", "vulkan")
 # crashes (segfault) on a machine with Mesa's EGL but no GPU.
 _GPU_BACKENDS = ("cuda", "vulkan")
 _initialised = None
+# Taichi holds its offline-cache lock for the seconds a cache read or write takes; a lock file older than this
+# was left by a process killed while holding it
+CACHE_LOCK_STALE_S = 600.0
+
+
+def clear_stale_cache_lock(cache_dir, max_age_s=CACHE_LOCK_STALE_S):
+    """Remove Taichi's offline-cache lock ``cache_dir``/ticache.lock if older than ``max_age_s`` (with a warning).
+
+    While the file exists Taichi can neither read nor write its cache, so every later process compiles every
+    kernel anew (minutes for the step loops) and says only "Lock ... failed". Returns True if one was removed."""
+    import time
+    import warnings
+    from pathlib import Path
+
+    lock = Path(cache_dir) / "ticache.lock"
+    try:
+        age = time.time() - lock.stat().st_mtime
+    except FileNotFoundError:
+        return False
+    if age <= max_age_s:
+        return False
+    lock.unlink(missing_ok=True)
+    warnings.warn(f"removed a stale Taichi kernel-cache lock, {lock} ({age / 60:.0f} min old, left by a process "
+                  f"killed while holding it): without it every run compiled its kernels anew", stacklevel=3)
+    return True
 
 
 def init(arch="cpu", threads=None, debug=False, optimize=None):
@@ -67,6 +92,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
         kwargs["opt_level"] = 0
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
+    clear_stale_cache_lock(ti.lang.impl.default_cfg().offline_cache_file_path)
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
         ti.init(arch=getattr(ti, backend), **kwargs)
     running = ti.lang.impl.current_cfg().arch.name

@@ -170,3 +170,22 @@ def test_json_has_no_nan_or_infinity():
     back = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert back["secant_N_m"] is None and back["rows"] == [1.0, None] and back["ok"] == 2.0
     assert back["non_finite"] == ["secant_N_m = nan", "rows[1] = inf"]
+
+
+def test_a_stale_kernel_cache_lock_is_removed_with_a_warning_and_a_fresh_one_kept(tmp_path):
+    """A process killed while holding Taichi's cache lock leaves ticache.lock behind, and every later process
+    then compiles every kernel anew; init removes a lock older than CACHE_LOCK_STALE_S, never a held one."""
+    import os
+    import time
+
+    import taichi_leaf
+
+    lock = tmp_path / "ticache.lock"
+    assert not taichi_leaf.clear_stale_cache_lock(tmp_path)                 # none: nothing to do
+    lock.touch()
+    assert not taichi_leaf.clear_stale_cache_lock(tmp_path) and lock.exists()   # held now: kept
+    old = time.time() - taichi_leaf.CACHE_LOCK_STALE_S - 60
+    os.utime(lock, (old, old))
+    with pytest.warns(UserWarning, match="stale Taichi kernel-cache lock"):
+        assert taichi_leaf.clear_stale_cache_lock(tmp_path)
+    assert not lock.exists()
