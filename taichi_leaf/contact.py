@@ -151,7 +151,7 @@ def compile_contact(mesh, pairs, material, vol):
                 node_area += _tributary_area(points, faces)
         fr = pair.friction
         # (mu_s, mu_k, gamma, damping fraction, 1 / (closing bound per step)): the State sets the last, from
-        # which an open node's projections are skipped (open_steps)
+        # which an open node's projections are skipped (open_state)
         params.append((fr.mu_s, fr.mu_k, fr.gamma, pair.damping_percent / 100.0, 0.0))
         passes = [(fa, fb, pair.b), (fb, fa, pair.a)] if pair.symmetric else [(fa, fb, pair.b)]
         for pass_id, (slave_faces, master_faces, master_name) in enumerate(passes):
@@ -270,27 +270,28 @@ def search_slave(st: ti.template(), k):
     # contact opens): nodes on shared edges switch segments between searches
     st.sl_seg[k] = best
     st.sl_xi[k] = ti.Vector([best_xi, best_eta])
-    # a node open by more than it can close in the next steps skips their projections (open_steps)
+    # a node open by more than it can close in the next steps skips their projections (open_state)
     st.sl_state[k] = 0
     if best >= 0:
         p, t1, t2, N = quad_point(st, best, best_xi, best_eta)
         g = (xs - p).dot(t1.cross(t2).normalized())
-        n = open_steps(g, st.pair_par[st.sl_pair[k]][4])
-        if n >= 2:
-            st.sl_state[k] = -n
+        st.sl_state[k] = open_state(g, st.pair_par[st.sl_pair[k]][4])
+        if st.sl_state[k] < 0:
             st.sl_gap[k] = g
             st.sl_fn[k] = 0.0
             st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)
 
 
 @ti.func
-def open_steps(d, steps_per_m):
-    """Steps after this one in which a node open by d stays open: it closes by at most
-    Solver.contact_skip_speed x dt = 1 / steps_per_m a step, so n < d steps_per_m (one step of margin).
+def open_state(d, steps_per_m):
+    """sl_state of a node open by d: -n for the n >= 2 steps after this one in which it stays open (it closes
+    by at most Solver.contact_skip_speed x dt = 1 / steps_per_m a step, so n < d steps_per_m, one step of
+    margin), else 0.
 
-    A node in sl_state -n (n >= 2) is left alone n - 1 steps (open for sure: no force, no projection); at
-    -1 it is projected again, with three Gauss-Newton iterations (its warm start is n steps old)."""
-    return ti.cast(ti.min(d * steps_per_m, 1.0e9), ti.i32) - 1
+    A node in sl_state -n is left alone n - 1 steps (open for sure: no force, no projection); at -1 it is
+    projected again, with three Gauss-Newton iterations (its warm start is n steps old)."""
+    n = ti.cast(ti.min(d * steps_per_m, 1.0e9), ti.i32) - 1
+    return ti.select(n >= 2, -n, 0)
 
 
 @ti.func
@@ -350,7 +351,7 @@ def contact_force(st: ti.template(), k, dt, commit):
 
     commit = 1 in the step loop (the stick force, friction and damping work advance); 0 for an
     evaluation at the current state (start, energy sample) that must leave the history alone.
-    A node open by more than it can close in the next steps (sl_state < 0, open_steps) is left alone
+    A node open by more than it can close in the next steps (sl_state < 0, open_state) is left alone
     until then.
     """
     s = st.sl_seg[k]
@@ -407,9 +408,7 @@ def contact_force(st: ti.template(), k, dt, commit):
                 ti.atomic_add(st.f[st.seg_nodes[s][a]], N[a] * fs)
         elif commit:
             st.sl_ft[k] = ti.Vector.zero(ti.f64, 3)
-            steps = open_steps(apart, st.pair_par[st.sl_pair[k]][4])
-            if steps >= 2:
-                state = -steps
+            state = open_state(apart, st.pair_par[st.sl_pair[k]][4])
     else:
         st.sl_gap[k] = 1.0e30
     st.sl_fn[k] = fn

@@ -270,7 +270,7 @@ class State:
         data.update(self._fibres(pts, hexes, geo, material, node_mass, spec, data["rb_par"],
                                  None if not self.contact else cdata))
         data["pair_par"] = data["pair_par"].copy()
-        data["pair_par"][:, 4] = 1.0 / (solver.contact_skip_speed * self.dt)    # steps a metre of gap (open_steps)
+        data["pair_par"][:, 4] = 1.0 / (solver.contact_skip_speed * self.dt)    # steps a metre of gap (open_state)
         self.arrays = {}
         for name, (dtype, ndim) in StatePack.members.items():
             arr = ti.ndarray(dtype, np.shape(data[name])[:ndim])
@@ -460,7 +460,7 @@ class State:
         cd = self.contact_data
         r = dict(node=cd["sl_node"], pair=cd["sl_pair"], passes=cd["sl_pass"], gap=self.sl_gap.to_numpy(),
                  fn=self.sl_fn.to_numpy(), ft=self.sl_ft.to_numpy(), normal=self.sl_n.to_numpy(),
-                 state=np.maximum(self.sl_state.to_numpy(), 0),  # < 0: open, not projected (open_steps)
+                 state=np.maximum(self.sl_state.to_numpy(), 0),  # < 0: open, not projected (open_state)
                  friction_J=self.sl_work.to_numpy()[:, 0])
         # pressure = every normal contact force the node feels, as slave and as master (shape-weighted
         # share of the slaves on its faces), over its tributary area: p for a uniformly pressed surface

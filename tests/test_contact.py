@@ -296,18 +296,19 @@ def _closest_on_quads(points, quads, xs, iters=8, signed=False):
     d = xs[:, None] - np.einsum("nma,mai->nmi", N, P)
     if not signed:
         return np.linalg.norm(d, axis=-1)
-    dxi = 0.25 * np.stack([-(1 - eta), 1 - eta, 1 + eta, -(1 + eta)], -1)
-    deta = 0.25 * np.stack([-(1 - xi), -(1 + xi), 1 + xi, 1 - xi], -1)
-    n = np.cross(np.einsum("nma,mai->nmi", dxi, P), np.einsum("nma,mai->nmi", deta, P))
     nearest = np.argmin(np.linalg.norm(d, axis=-1), axis=1)
     rows = np.arange(len(xs))
-    n = n[rows, nearest] / np.linalg.norm(n[rows, nearest], axis=-1, keepdims=True)
-    d = d[rows, nearest]
+    xi, eta, d = xi[rows, nearest], eta[rows, nearest], d[rows, nearest]
+    P = P[nearest]
+    t1 = np.einsum("na,nai->ni", 0.25 * np.stack([-(1 - eta), 1 - eta, 1 + eta, -(1 + eta)], -1), P)
+    t2 = np.einsum("na,nai->ni", 0.25 * np.stack([-(1 - xi), -(1 + xi), 1 + xi, 1 - xi], -1), P)
+    n = np.cross(t1, t2)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
     g = (d * n).sum(-1)
-    size = np.linalg.norm(np.einsum("nma,mai->nmi", dxi, P), axis=-1) + np.linalg.norm(np.einsum("nma,mai->nmi", deta, P), axis=-1)
     # beside the surface beyond the rim fade (contact_frame) no force acts: as open as a positive gap
     o = np.linalg.norm(d - g[:, None] * n, axis=-1)
-    return np.maximum(g, o - contact.RIM_FADE * size[rows, nearest])
+    size = np.linalg.norm(t1, axis=-1) + np.linalg.norm(t2, axis=-1)
+    return np.maximum(g, o - contact.RIM_FADE * size)
 
 
 def test_grid_search_finds_the_nearest_segment_like_brute_force():
@@ -346,7 +347,7 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_sp
     1e-4 m: the in-plane error of the point, ~1e-7 of a segment, enters the distance only squared).
 
     contact_skip_speed: inf projects every node every step. 5 m/s (the default; the waves close at up to
-    ~0.6 m/s) skips open nodes (open_steps): every skipped node is open against the numpy closest point
+    ~0.6 m/s) skips open nodes (open_state): every skipped node is open against the numpy closest point
     of the whole master surface, and the nodes projected after a skip (three iterations from a warm start
     up to 50 steps old) are exact as well. 0.02 m/s, below the closing speed, must be caught skipping
     nodes that have pressed into the surface: the check can fail."""
