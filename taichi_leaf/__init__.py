@@ -77,6 +77,8 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     import taichi as ti
     from taichi.lang.misc import is_arch_supported
 
+    from . import frontend_memo
+
     backend = arch
     if arch != "cpu":
         wanted = _GPU_BACKENDS if arch == "gpu" else (arch,)
@@ -93,6 +95,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     clear_stale_cache_lock(ti.lang.impl.default_cfg().offline_cache_file_path)
+    frontend_memo.install()
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
         ti.init(arch=getattr(ti, backend), **kwargs)
     running = ti.lang.impl.current_cfg().arch.name
