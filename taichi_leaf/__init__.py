@@ -54,7 +54,8 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     small model compiles in 5.5 min with them and in 28 s without, and the default spring's road step
     was no faster with them (66.5 against 54.1 us; README, "Compile time"). None takes the environment's
     TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a sweep or a
-    diagnosis inherit the choice.
+    diagnosis inherit the choice. TAICHI_LEAF_FRONTEND_MEMO='0' leaves Taichi's Python front end without
+    taichi_leaf.frontend_memo (default '1': memoised, the same IR in less than half the time).
 
     Calling it again with the same settings is a no-op; other settings re-initialise Taichi
     (which drops every field created before).
@@ -67,6 +68,10 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
         if flag not in ("0", "1"):
             raise ValueError(f"TAICHI_LEAF_OPTIMIZE={flag!r}: use 0 (fast compile) or 1 (Taichi's whole-kernel passes)")
         optimize = flag == "1"
+    memo = os.environ.get("TAICHI_LEAF_FRONTEND_MEMO", "1")
+    if memo not in ("0", "1"):
+        raise ValueError(f"TAICHI_LEAF_FRONTEND_MEMO={memo!r}: use 1 (memoised front end, the default) or 0 "
+                         f"(Taichi's own)")
     key = (arch, threads, debug, bool(optimize))
     if _initialised and _initialised[0] == key:
         return _initialised[1]
@@ -95,7 +100,8 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     clear_stale_cache_lock(ti.lang.impl.default_cfg().offline_cache_file_path)
-    frontend_memo.install()
+    if memo == "1":
+        frontend_memo.install()
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
         ti.init(arch=getattr(ti, backend), **kwargs)
     running = ti.lang.impl.current_cfg().arch.name

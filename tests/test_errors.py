@@ -156,11 +156,13 @@ def test_a_gpu_arch_without_a_gpu_is_an_error_not_a_crash():
         assert "no CUDA or VULKAN device" in r.stdout
 
 
-def test_a_bad_taichi_leaf_optimize_is_named_before_taichi_restarts(monkeypatch):
+@pytest.mark.parametrize("name, message", [("TAICHI_LEAF_OPTIMIZE", r"use 0 \(fast compile\) or 1"),
+                                           ("TAICHI_LEAF_FRONTEND_MEMO", r"use 1 \(memoised front end")])
+def test_a_bad_taichi_leaf_environment_variable_is_named_before_taichi_restarts(monkeypatch, name, message):
     import taichi_leaf
 
-    monkeypatch.setenv("TAICHI_LEAF_OPTIMIZE", "yes")
-    with pytest.raises(ValueError, match=r"TAICHI_LEAF_OPTIMIZE='yes': use 0 \(fast compile\) or 1"):
+    monkeypatch.setenv(name, "yes")
+    with pytest.raises(ValueError, match=f"{name}='yes': {message}"):
         taichi_leaf.init("cpu")
     assert taichi_leaf.is_initialised()     # the session's Taichi is untouched
 
