@@ -14,7 +14,13 @@ import shutil
 import warnings
 from pathlib import Path
 
-WALL_PER_ELEMENT_STEP = 1.0e-6   # s per hex8 and step, contact included (fused CPU loop, 52 to 1740 hex8)
+# s per hex8 and step, contact and records included (fused CPU loop): the default spring's road runs of the
+# study took 60 us a step for its 122 hex8 (`taichi-leaf study --quick`, 2026-12-23), the file mesh's 1,740
+# hex8 0.30 us each (README, Performance)
+WALL_PER_ELEMENT_STEP = 0.5e-6
+# s before a process's first step on an empty kernel cache: Taichi's front end and compiles of a road run
+# (benchmarks/startup.py --cold: 52.6 s, README "The front end"; ~25 s with the cache)
+PROCESS_START_S = 55.0
 CSV_VALUE_B = 18                 # bytes per value of a CSV row (up to 15 significant digits and a comma)
 CURVE_POINT_B = 150              # bytes per point of a load curve while it is built (tuples of floats, arrays)
 SIGNALS_ROW_READ_B = 600         # bytes per signals.csv row read back for the comfort metrics
@@ -64,9 +70,10 @@ def check(what, key, out, disk_b, memory_b, steps=None, elements=None):
     run = ""
     if steps is not None:     # a number, or (fewest, most): a step the State measures lies between
         lo, steps = (steps, steps) if isinstance(steps, (int, float)) else steps
-        wall = steps * elements * WALL_PER_ELEMENT_STEP
+        wall = PROCESS_START_S + steps * elements * WALL_PER_ELEMENT_STEP
+        wall_lo = PROCESS_START_S + lo * elements * WALL_PER_ELEMENT_STEP
         run = (f"{steps:.3g} time steps, {_wall(wall)}" if lo == steps else
-               f"{lo:.3g} to {steps:.3g} time steps, {_wall(lo * elements * WALL_PER_ELEMENT_STEP)} to {_wall(wall)}")
+               f"{lo:.3g} to {steps:.3g} time steps, {_wall(wall_lo)} to {_wall(wall)}")
         run += " of wall time on 2 CPU cores, "
     print(f"{what}: about {run}{_bytes(disk_b)} of files, {_bytes(memory_b)} of memory", flush=True)
     free, avail = free_disk(out), available_memory()
@@ -138,9 +145,10 @@ def stand_estimate(cfg, out):
                  out, disk, PROCESS_B + stations * points * CURVE_POINT_B, steps, mesh.n_elements)
 
 
-def road_estimate(cfg, out, duration=None, cases=1, jobs=1, key="[road] duration"):
+def road_estimate(cfg, out, duration=None, cases=1, jobs=1, key="[road] duration", setups=None):
     """``check`` of a road run file (study.load_road_run's cfg), or with ``cases`` / ``jobs`` of a study of
-    that many such runs of ``duration`` s, ``jobs`` at a time."""
+    that many such runs of ``duration`` s, ``jobs`` at a time, from ``setups`` preloads and static loads
+    (one per friction of the sweep; default one per case)."""
     from .loads import TABLE_POINTS
     from .vehicle import ROAD_TABLE_HZ
 
@@ -155,7 +163,8 @@ def road_estimate(cfg, out, duration=None, cases=1, jobs=1, key="[road] duration
     rows = duration * fs
     disk = cases * (rows * (oversample * 11 + 10 + 1 + 4 * spots) * CSV_VALUE_B + _fixed_files(mesh) + _vtu_b(mesh))
     memory = PROCESS_B + duration * ROAD_TABLE_HZ * CURVE_POINT_B + rows * (SIGNALS_ROW_READ_B + 32 * spots)
-    steps = [cases / jobs * (2 * _preload_steps(cfg["spring"], d) + duration / d) for d in (dt_most, dt)]
+    setups = cases if setups is None else setups
+    steps = [(setups * 2 * _preload_steps(cfg["spring"], d) + cases * duration / d) / jobs for d in (dt_most, dt)]
     what = f"road run ({mesh.n_elements} hex8, {dt_text}, {duration:g} s of road)"
     if cases > 1:
         what = f"study ({cases} {what[:-1]} each, {jobs} at a time)"

@@ -394,9 +394,10 @@ def sensitivity(spring_path, out, levels, classes=("A", "C"), seed=1, duration=2
         raise ValueError(f"--seeds {seeds!r}: must be an integer >= 1")
     road_seeds = tuple(range(seed, seed + seeds))
     checked = plan(levels, remesh(load_spring(spring_path), mesh), mesh)
-    n = len(sweep_of(spring_path, checked, classes, road_seeds, duration, mesh, fade, None, scaling, arch)[0].cases)
+    planned = sweep_of(spring_path, checked, classes, road_seeds, duration, mesh, fade, None, scaling, arch)[0]
+    n = len(planned.cases)
     skip_s = check_roads(spring_path, out, duration, fade, skip, classes, n,
-                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed)
+                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed, len(planned.setups))
     sw, keys = sweep_of(spring_path, checked, classes, road_seeds, duration, mesh, fade, skip_s, scaling, arch)
     t0 = time.perf_counter()
     rows = sweep.run(sw, out, scheduler, jobs, resume, progress, dask_client=dask_client)

@@ -269,9 +269,10 @@ def paper_table5():
                                                         float(r["E_dB_as_printed"])) for r in rows}
 
 
-def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, mesh, scaling, seed=1):
+def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, mesh, scaling, seed=1, setups=None):
     """The checks of a road sweep before anything starts: classes, fade / skip against the duration, the
-    scaling values and the size of the files and memory (budget.road_estimate). Returns the skip (s)."""
+    scaling values and the size of the files and memory (budget.road_estimate: ``cases`` road runs from
+    ``setups`` preloads, ``jobs`` at a time). Returns the skip (s)."""
     from .budget import road_estimate
     from .spring import load_spring
 
@@ -282,7 +283,7 @@ def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, me
         raise ValueError(f"fade={fade!r} s, skip={skip_s!r} s: need 0 <= fade < duration and skip <= duration - 1 s "
                          f"(duration {duration} s)")
     road_estimate(dict(spring=remesh(load_spring(spring_path), mesh), solver=road_solver(*scaling)), out, duration,
-                  cases, jobs, key="--duration")
+                  cases, jobs, key="--duration", setups=setups)
     return skip_s
 
 
@@ -319,7 +320,7 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=N
     scaling = (mass_scaling_dt, None if mass_scaling_dt else fibre_scaling_dt)
     n = len(frictions) * len(classes) * seeds
     skip_s = check_roads(spring_path, out, duration, fade, skip, classes, n,
-                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed)
+                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed, len(frictions))
     sw = road_sweep("study", spring_path, presets, classes, road_seeds, duration, mesh, fade, skip_s, scaling, arch)
     summary = dict(spring=str(spring_path), mesh=mesh, duration_s=duration, mass_scaling_dt=scaling[0],
                    fibre_scaling_dt=scaling[1], seed=seed, seeds=list(road_seeds), speed_m_s=SPEED, jobs=jobs,

@@ -238,7 +238,8 @@ def uncertainty(spring_path, out, samples, order=1, surfaces=("dry_clean", "rust
     n = len(surfaces) * samples * len(classes)
     designs = {s: design(friction_preset(s), samples, order) for s in surfaces}   # checked before anything starts
     skip_s = check_roads(spring_path, out, duration, fade, skip, classes, n,
-                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed)
+                         min(n, 1 if scheduler else jobs or os.cpu_count()), mesh, scaling, seed,
+                         len(surfaces) * samples)
     sw = uncertainty_sweep(spring_path, designs, classes, seed, duration, mesh, fade, skip_s, scaling, arch)
     t0 = time.perf_counter()
     rows = sweep.run(sw, out, scheduler, jobs, resume, progress)

@@ -221,7 +221,7 @@ def test_road_estimate_brackets_a_measured_fibre_step(tmp_path):
     """A fibre scaling the State fits to the model (study's "auto") reaches at most its target step: the
     estimate's steps run from the target's (fewest) to the unscaled step's (most), their ratio the steps'
     (every stage of a road run takes a number of steps inversely proportional to dt)."""
-    from taichi_leaf.budget import _mesh_step, road_estimate
+    from taichi_leaf.budget import _mesh_step, _preload_steps, road_estimate
     from taichi_leaf.spring import load_spring
     from taichi_leaf.study import ROAD_MESH, remesh, road_solver
     spring = remesh(load_spring(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"), ROAD_MESH)
@@ -232,3 +232,6 @@ def test_road_estimate_brackets_a_measured_fibre_step(tmp_path):
     assert r["steps"] / r["steps_min"] == pytest.approx(most / dt, rel=1e-12)
     fixed = road_estimate(dict(spring=spring, solver=road_solver()), tmp_path, 2.0, cases=3, jobs=1)
     assert fixed["steps"] == fixed["steps_min"] == pytest.approx(r["steps"], rel=1e-12)
+    # three cases from one preload and static load (a study's friction) save two of them
+    shared = road_estimate(dict(spring=spring, solver=solver), tmp_path, 2.0, cases=3, jobs=1, setups=1)
+    assert r["steps"] - shared["steps"] == pytest.approx(2 * 2 * _preload_steps(spring, dt), rel=1e-9)
