@@ -567,11 +567,21 @@ class State:
         """The trace row of the current state (``set_trace``'s columns)."""
         self._start()
         last = self.trace.shape[0] - 2     # (the last row is the groups' window sums)
-        _trace_now(self.pack, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
+        if self.loop == "fused":
+            self._fused(0, self.solver.damping_alpha, 0, now_row=last)
+        else:
+            _trace_now(self.pack, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
         return self.trace.to_numpy()[last]
 
     def _trace_par(self, row, step, t):
         return ti.Vector([row, step, t, self.dt, self.solver.damping_alpha, *self.trace_layout], ti.f64)
+
+    def _fused(self, n_steps, alpha, trace_every, now_row=None):
+        """The fused loop (_run_fused): n_steps steps, trace rows every trace_every (0: none), then with
+        ``now_row`` trace row now_row of the state reached (-1: an energy sample)."""
+        _run_fused(self.pack, self.scatter, self.fw, ti.Vector(
+            [self.time, self.dt, alpha, n_steps, self.step, self.solver.contact_search_every, trace_every,
+             *self.trace_layout, float(now_row is not None), -1 if now_row is None else now_row], ti.f64))
 
     def contact_pressure(self):
         """Nodal contact pressure (Pa), zero away from contact (the VTU point field)."""
@@ -603,7 +613,10 @@ class State:
     def energies(self):
         """Energy terms at the current time (J) and the balance error, as a dict."""
         self._start()
-        _sample(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt, self.solver.damping_alpha]))
+        if self.loop == "fused":
+            self._fused(0, self.solver.damping_alpha, 0, now_row=-1)
+        else:    # (a parallel loop at the kernel's top level: in the fused loop's it would run on one thread)
+            _sample(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt, self.solver.damping_alpha]))
         e = dict(time_s=self.time, step=self.step, **{k: float(v) for k, v in energy_terms(self.sums.to_numpy()).items()})
         total = sum(e[k] for k in ("kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
                                    "damping_J", "vehicle_spring_J"))
@@ -623,8 +636,7 @@ class State:
         if trace and n_steps > self.trace_max:
             raise ValueError(f"advance({n_steps}): set_trace made room for advances of up to {self.trace_max} steps")
         if self.loop == "fused":
-            _run_fused(self.pack, self.scatter, self.fw, ti.Vector(
-                [self.time, self.dt, alpha, n_steps, self.step, every, trace, *self.trace_layout], ti.f64))
+            self._fused(n_steps, alpha, trace)
         else:
             for k in range(n_steps):
                 t = self.time + k * self.dt
@@ -1301,50 +1313,55 @@ def contact_search(st: ti.template()):
 @ti.func
 def trace_row(st: ti.template(), scatter: ti.template(), fw: ti.template(), row, step, t, dt, alpha, n_hot, groups):
     """Trace row ``row`` (State.set_trace) after step ``step`` at time t: n_hot hot-spot elements, and with
-    groups >= 0 an energy sample with the momentum and the node groups' reactions and position sums."""
+    groups >= 0 an energy sample with the momentum and the node groups' reactions and position sums. Row -1:
+    the energy sample alone, into st.sums (State.energies; one call site of sample_sums: each copy costs
+    seconds of Taichi's front end and compile in every process)."""
     nb = st.rb.shape[0]
-    st.trace[row, 0] = ti.cast(step, ti.f64)
-    st.trace[row, 1] = t
-    w = 0.0
-    ti.loop_config(serialize=True)          # one summation order: the row is deterministic
-    for k in range(st.sl_work.shape[0]):
-        w += st.sl_work[k][0]
-    st.trace[row, 2] = w
-    ti.loop_config(serialize=True)
-    for b in range(nb):
-        st.trace[row, 3 + 2 * b] = st.rb[b][0]
-        st.trace[row, 4 + 2 * b] = st.rb[b][1]
-    if n_hot > 0:
+    if row >= 0:
+        st.trace[row, 0] = ti.cast(step, ti.f64)
+        st.trace[row, 1] = t
+        w = 0.0
+        ti.loop_config(serialize=True)          # one summation order: the row is deterministic
+        for k in range(st.sl_work.shape[0]):
+            w += st.sl_work[k][0]
+        st.trace[row, 2] = w
         ti.loop_config(serialize=True)
-        for e in range(st.conn.shape[0]):
-            s = hex8.surface_stress(st, e)
-            st.w_el[e][2] = ti.max(st.w_el[e][2], s[12], s[13])
-        ti.loop_config(serialize=True)
-        for h in range(n_hot):
-            s = hex8.surface_stress(st, st.trace_el[h])
-            for c in ti.static(range(4)):
-                st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
-    if groups >= 0:
+        for b in range(nb):
+            st.trace[row, 3 + 2 * b] = st.rb[b][0]
+            st.trace[row, 4 + 2 * b] = st.rb[b][1]
+        if n_hot > 0:
+            ti.loop_config(serialize=True)
+            for e in range(st.conn.shape[0]):
+                s = hex8.surface_stress(st, e)
+                st.w_el[e][2] = ti.max(st.w_el[e][2], s[12], s[13])
+            ti.loop_config(serialize=True)
+            for h in range(n_hot):
+                s = hex8.surface_stress(st, st.trace_el[h])
+                for c in ti.static(range(4)):
+                    st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
+    if row < 0 or groups >= 0:
         c0 = 3 + 2 * nb + 4 * n_hot
-        ti.loop_config(serialize=True)
-        for k in range(N_SUMS + 7 + 12 * groups):
-            st.trace[row, c0 + k] = 0.0
+        if row >= 0:
+            ti.loop_config(serialize=True)
+            for k in range(N_SUMS + 7 + 12 * groups):
+                st.trace[row, c0 + k] = 0.0
         sample_sums(st, scatter, fw, t, dt, alpha, row, c0 + N_SUMS + 3)
-        ti.loop_config(serialize=True)
-        for k in range(N_SUMS + 3):
-            st.trace[row, c0 + k] = st.sums[k]
-        acc = st.trace.shape[0] - 1
-        n_win = step - ti.cast(st.trace[acc, 0], ti.i32)
-        st.trace[row, c0 + N_SUMS + 6] = ti.cast(n_win, ti.f64)
-        ti.loop_config(serialize=True)
-        for k in range(6 * groups):
-            g, c = k // 6, k % 6
-            mean = st.trace[row, c0 + N_SUMS + 7 + 12 * g + c]      # no window: the state's own
-            if n_win > 0:
-                mean = st.trace[acc, 1 + k] / n_win
-            st.trace[row, c0 + N_SUMS + 13 + 12 * g + c] = mean
-            st.trace[acc, 1 + k] = 0.0
-        st.trace[acc, 0] = ti.cast(step, ti.f64)
+        if row >= 0:
+            ti.loop_config(serialize=True)
+            for k in range(N_SUMS + 3):
+                st.trace[row, c0 + k] = st.sums[k]
+            acc = st.trace.shape[0] - 1
+            n_win = step - ti.cast(st.trace[acc, 0], ti.i32)
+            st.trace[row, c0 + N_SUMS + 6] = ti.cast(n_win, ti.f64)
+            ti.loop_config(serialize=True)
+            for k in range(6 * groups):
+                g, c = k // 6, k % 6
+                mean = st.trace[row, c0 + N_SUMS + 7 + 12 * g + c]      # no window: the state's own
+                if n_win > 0:
+                    mean = st.trace[acc, 1 + k] / n_win
+                st.trace[row, c0 + N_SUMS + 13 + 12 * g + c] = mean
+                st.trace[acc, 1 + k] = 0.0
+            st.trace[acc, 0] = ti.cast(step, ti.f64)
 
 
 @ti.kernel
@@ -1355,28 +1372,38 @@ def _trace_now(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
 
 
 @ti.kernel
-def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(9, ti.f64)):
+def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.types.vector(11, ti.f64)):
     """par = t0, dt, alpha, n_steps, step0, search_every, trace_every (0: none), the trace's hot-spot elements
-    and node groups (State.trace_layout), the counts exact in f64 (one vector: an x64 kernel takes at most 64
-    argument slots, an array or a vector one each, and the pack has most of them)."""
+    and node groups (State.trace_layout), now (1: after the steps, trace row par[10] of the state they end at,
+    or with row -1 an energy sample; 0: none), that row; the counts exact in f64 (one vector: an x64 kernel
+    takes at most 64 argument slots, an array or a vector one each, and the pack has most of them). The row
+    of ``now`` shares the step loop's call of trace_row: the fused loop then needs no kernel of its own for
+    trace_now and energies, whose copies of the element and the energy sample would each cost seconds of
+    Taichi's front end in every process and of compiling on an empty cache."""
     t0, dt, alpha = par[0], par[1], par[2]
     n_steps, step0, search_every, trace_every = (ti.cast(par[3], ti.i32), ti.cast(par[4], ti.i32),
                                                  ti.cast(par[5], ti.i32), ti.cast(par[6], ti.i32))
     n_hot, groups = ti.cast(par[7], ti.i32), ti.cast(par[8], ti.i32)
+    now, now_row = ti.cast(par[9], ti.i32), ti.cast(par[10], ti.i32)
     ti.loop_config(serialize=True)
-    for s in range(n_steps):
+    for s in range(n_steps + now):
         t = t0 + s * dt
-        element_pass(st, scatter, True)
-        if (step0 + s) % search_every == 0:
-            contact_search(st)
-        for k in range(st.sl_node.shape[0]):
-            contact_force(st, k, dt, 1)
-        bodies_step(st, scatter, fw, t, dt, alpha)
-        for f in range(st.fib.shape[0]):
-            fibre_update(st, scatter, fw, f, t, dt, alpha)
-        if trace_every > 0 and (step0 + s + 1) % trace_every == 0:
-            trace_row(st, scatter, fw, (step0 + s + 1) // trace_every - step0 // trace_every - 1, step0 + s + 1,
-                      t + dt, dt, alpha, n_hot, groups)
+        row, step, t_row, traced = now_row, step0 + n_steps, t, s == n_steps    # the pass after the steps
+        if s < n_steps:
+            element_pass(st, scatter, True)
+            if (step0 + s) % search_every == 0:
+                contact_search(st)
+            for k in range(st.sl_node.shape[0]):
+                contact_force(st, k, dt, 1)
+            bodies_step(st, scatter, fw, t, dt, alpha)
+            for f in range(st.fib.shape[0]):
+                fibre_update(st, scatter, fw, f, t, dt, alpha)
+            step, t_row, traced = step0 + s + 1, t + dt, False
+            if trace_every > 0:
+                traced = (step0 + s + 1) % trace_every == 0
+                row = (step0 + s + 1) // trace_every - step0 // trace_every - 1
+        if traced:
+            trace_row(st, scatter, fw, row, step, t_row, dt, alpha, n_hot, groups)
 
 
 @ti.func
