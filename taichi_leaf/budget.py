@@ -19,8 +19,8 @@ from pathlib import Path
 # hex8 0.30 us each (README, Performance)
 WALL_PER_ELEMENT_STEP = 0.5e-6
 # s before a process's first step on an empty kernel cache: Taichi's front end and compiles of a road run
-# (benchmarks/startup.py --cold: 52.6 s, README "The front end"; ~25 s with the cache)
-PROCESS_START_S = 55.0
+# (benchmarks/startup.py --child with an empty HOME: 41.2 s, README "The front end"; ~25 s with the cache)
+PROCESS_START_S = 45.0
 CSV_VALUE_B = 18                 # bytes per value of a CSV row (up to 15 significant digits and a comma)
 CURVE_POINT_B = 150              # bytes per point of a load curve while it is built (tuples of floats, arrays)
 SIGNALS_ROW_READ_B = 600         # bytes per signals.csv row read back for the comfort metrics
