@@ -44,6 +44,14 @@ def clear_stale_cache_lock(cache_dir, max_age_s=CACHE_LOCK_STALE_S):
     return True
 
 
+def _env_flag(name, default, hint):
+    """The environment's '0' / '1' ``name`` (``default`` if unset) as a bool; any other value a ValueError."""
+    flag = os.environ.get(name, default)
+    if flag not in ("0", "1"):
+        raise ValueError(f"{name}={flag!r}: {hint}")
+    return flag == "1"
+
+
 def init(arch="cpu", threads=None, debug=False, optimize=None):
     """Initialise Taichi on ``arch`` ('cpu', 'gpu': the first of CUDA and Vulkan the machine has, 'cuda'
     or 'vulkan') in float64 (every array is float64 whatever Taichi's default). Returns the backend's
@@ -64,14 +72,8 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     if arch not in _ARCHES:
         raise ValueError(f"arch={arch!r}: choose one of {', '.join(_ARCHES)}")
     if optimize is None:
-        flag = os.environ.get("TAICHI_LEAF_OPTIMIZE", "0")
-        if flag not in ("0", "1"):
-            raise ValueError(f"TAICHI_LEAF_OPTIMIZE={flag!r}: use 0 (fast compile) or 1 (Taichi's whole-kernel passes)")
-        optimize = flag == "1"
-    memo = os.environ.get("TAICHI_LEAF_FRONTEND_MEMO", "1")
-    if memo not in ("0", "1"):
-        raise ValueError(f"TAICHI_LEAF_FRONTEND_MEMO={memo!r}: use 1 (memoised front end, the default) or 0 "
-                         f"(Taichi's own)")
+        optimize = _env_flag("TAICHI_LEAF_OPTIMIZE", "0", "use 0 (fast compile) or 1 (Taichi's whole-kernel passes)")
+    memo = _env_flag("TAICHI_LEAF_FRONTEND_MEMO", "1", "use 1 (memoised front end, the default) or 0 (Taichi's own)")
     key = (arch, threads, debug, bool(optimize))
     if _initialised and _initialised[0] == key:
         return _initialised[1]
@@ -100,7 +102,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     clear_stale_cache_lock(ti.lang.impl.default_cfg().offline_cache_file_path)
-    if memo == "1":
+    if memo:
         frontend_memo.install()
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
         ti.init(arch=getattr(ti, backend), **kwargs)

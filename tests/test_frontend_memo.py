@@ -56,7 +56,7 @@ def test_the_memoised_front_end_gives_taichis_own_debug_info_sources_and_errors(
     calls.clear()
     with pytest.raises(ti.TaichiNameError) as err:
         faulty(a)
-    line = inspect.getsourcelines(faulty.__wrapped__ if hasattr(faulty, "__wrapped__") else faulty.func)[1] + 3
+    line = inspect.getsourcelines(faulty.__wrapped__)[1] + 3      # (from the decorator's line)
     assert f'{__file__}", line {line}' in str(err.value) and "undefined_name" in str(err.value)
     assert "^^^" in str(err.value)
     assert calls and all(got == own for got, own in calls)
