@@ -267,6 +267,10 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
 
     f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q. Qg / 8 is taken
     once (exact: a power of two), so the h_a = +-1 terms are sums, not products.
+
+    Returns (det F, strain energy of the constant part, hourglass energy) as :func:`element_energy`: an
+    energy sample takes forces and energies from one evaluation (where they are unused the compiler drops
+    them), and a kernel then holds one copy of the element fewer.
     """
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
     Qg8 = Rc @ (0.125 * Ql)
@@ -284,7 +288,7 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
             st.f[j] = st.f[j] + fa     # a plain add: no other thread writes row j (+= would be an atomic)
         else:
             st.f[nodes[a]] += fa
-    return F.determinant()
+    return F.determinant(), 0.5 * st.vol[e] * (S * Ee).sum(), 0.5 * (ql * Ql).sum()
 
 
 @ti.func

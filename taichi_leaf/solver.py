@@ -1283,11 +1283,16 @@ def fibre_body_force(st: ti.template(), scatter: ti.template(), fw: ti.template(
 
 
 @ti.func
-def element_force_at(st: ti.template(), scatter: ti.template(), checked: ti.template(), e):
-    det = hex8.element_force(st, e, scatter)
+def element_force_at(st: ti.template(), scatter: ti.template(), checked: ti.template(), energy: ti.template(), e):
+    """Element e's forces (element_pass); checked: flag it if inverted; energy: add its strain and hourglass
+    energies to sums[1], sums[2] (an energy sample)."""
+    det, wi, wh = hex8.element_force(st, e, scatter)
     if ti.static(checked):
         if det <= 0.0:
             st.bad_element[0] = e
+    if ti.static(energy):
+        st.sums[1] += wi
+        st.sums[2] += wh
 
 
 @ti.func
@@ -1330,15 +1335,18 @@ def trace_row(st: ti.template(), scatter: ti.template(), fw: ti.template(), row,
             st.trace[row, 3 + 2 * b] = st.rb[b][0]
             st.trace[row, 4 + 2 * b] = st.rb[b][1]
         if n_hot > 0:
-            ti.loop_config(serialize=True)
-            for e in range(st.conn.shape[0]):
+            ne = st.conn.shape[0]
+            ti.loop_config(serialize=True)      # every element's peak, then the hot spots: one copy of the element
+            for k in range(ne + n_hot):
+                e = k
+                if k >= ne:
+                    e = st.trace_el[k - ne]
                 s = hex8.surface_stress(st, e)
-                st.w_el[e][2] = ti.max(st.w_el[e][2], s[12], s[13])
-            ti.loop_config(serialize=True)
-            for h in range(n_hot):
-                s = hex8.surface_stress(st, st.trace_el[h])
-                for c in ti.static(range(4)):
-                    st.trace[row, 3 + 2 * nb + 4 * h + c] = s[hex8.SURFACE_HOT[c]]
+                if k < ne:
+                    st.w_el[e][2] = ti.max(st.w_el[e][2], s[12], s[13])
+                else:
+                    for c in ti.static(range(4)):
+                        st.trace[row, 3 + 2 * nb + 4 * (k - ne) + c] = s[hex8.SURFACE_HOT[c]]
     if row < 0 or groups >= 0:
         c0 = 3 + 2 * nb + 4 * n_hot
         if row >= 0:
@@ -1390,7 +1398,7 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
         t = t0 + s * dt
         row, step, t_row, traced = now_row, step0 + n_steps, t, s == n_steps    # the pass after the steps
         if s < n_steps:
-            element_pass(st, scatter, True)
+            element_pass(st, scatter, True, False)
             if (step0 + s) % search_every == 0:
                 contact_search(st)
             for k in range(st.sl_node.shape[0]):
@@ -1407,9 +1415,9 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
 
 
 @ti.func
-def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template()):
+def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template(), energy: ti.template()):
     """Every element's forces into the force rows (checked: an inverted element is flagged for the step
-    loop), a parallel loop where called at a kernel's top level: over the elements (scatter = 1), or over
+    loop; energy: the energies summed, element_force_at), a parallel loop where called at a kernel's top level: over the elements (scatter = 1), or over
     P = scatter contiguous parts (assembly_parts), each one iteration in PART_GRAIN so that Taichi gives the
     parts to different threads."""
     if ti.static(scatter >= 2):
@@ -1418,16 +1426,16 @@ def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template
             if t % PART_GRAIN == 0:
                 p = t // PART_GRAIN
                 for e in range(p * ne // scatter, (p + 1) * ne // scatter):
-                    element_force_at(st, scatter, checked, e)
+                    element_force_at(st, scatter, checked, energy, e)
     else:
         for e in range(st.conn.shape[0]):
-            element_force_at(st, scatter, checked, e)
+            element_force_at(st, scatter, checked, energy, e)
 
 
 @ti.func
 def all_forces(st: ti.template(), scatter: ti.template(), dt, commit, checked: ti.template()):
     """Element and contact forces, two parallel loops where called at a kernel's top level."""
-    element_pass(st, scatter, checked)
+    element_pass(st, scatter, checked, False)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, commit)
 
@@ -1502,11 +1510,7 @@ def sample_sums(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
     (trace_grp) its reaction f_int - f_ext and the sum of its positions (12 columns a group)."""
     for k in range(N_SUMS):
         st.sums[k] = 0.0
-    element_pass(st, scatter, False)
-    for e in range(st.conn.shape[0]):
-        wi, wh, sig = hex8.element_energy(st, e)
-        st.sums[1] += wi
-        st.sums[2] += wh
+    element_pass(st, scatter, False, True)      # forces and sums[1], sums[2] (the strain energies)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, 0)
         st.sums[8] += contact_energy(st, k)
