@@ -84,7 +84,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     import taichi as ti
     from taichi.lang.misc import is_arch_supported
 
-    from . import frontend_memo
+    from . import frontend_memo, host_copy
 
     backend = arch
     if arch != "cpu":
@@ -104,6 +104,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     clear_stale_cache_lock(ti.lang.impl.default_cfg().offline_cache_file_path)
     if memo:
         frontend_memo.install()
+    host_copy.install()     # (host copies of ndarrays on the CPU only: elsewhere Taichi's own)
     with contextlib.redirect_stdout(sys.stderr):   # ti.init prints its arch line on stdout
         ti.init(arch=getattr(ti, backend), **kwargs)
     running = ti.lang.impl.current_cfg().arch.name
