@@ -10,14 +10,12 @@ exactly what it reads: the strings and the IR are the same as without the memo (
 keys). Written against Taichi 1.7; on a Taichi without these functions nothing is changed.
 """
 
-_installed = False
+import functools
 
 
+@functools.cache
 def install():
     """Memoise the two front-end steps (once per process). Returns whether they were found."""
-    global _installed
-    if _installed:
-        return True
     try:
         from taichi.lang import kernel_impl
         from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
@@ -30,7 +28,6 @@ def install():
     # (its one caller, _get_tree_and_ctx, builds a new list from the lines: the memo's are never changed)
     kernel_impl.getsourcelines = _memo_by_function(kernel_impl.getsourcelines)
     kernel_impl.getsourcefile = _memo_by_function(kernel_impl.getsourcefile)
-    _installed = True
     return True
 
 

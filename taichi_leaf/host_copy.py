@@ -11,18 +11,15 @@ Taichi without that call, nothing changes. Written against Taichi 1.7.
 """
 
 import ctypes
+import functools
 
 import numpy as np
 
-_installed = False
 
-
+@functools.cache
 def install():
     """Route ndarray to_numpy / from_numpy through host copies on the CPU (once per process). Returns whether
     Taichi has what they need."""
-    global _installed
-    if _installed:
-        return True
     try:
         from taichi._lib import core
         from taichi.lang import impl
@@ -69,5 +66,4 @@ def install():
         original = getattr(Ndarray, n)
         setattr(Ndarray, n, (reader if "to_numpy" in n else writer)(original))
         getattr(Ndarray, n).original = original
-    _installed = True
     return True
