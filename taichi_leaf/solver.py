@@ -416,7 +416,7 @@ class State:
             if self.contact:
                 _search_parallel(self.pack, self.scatter)
                 self._check_initial_penetration()
-            _forces_parallel(self.pack, self.scatter, ti.Vector([self.dt, 0.0]))
+            _forces(self.pack, self.scatter, ti.Vector([self.dt, 0.0]))
             _half_step_back(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt]))
             self._started = True
             self.energy0 = None
@@ -599,7 +599,7 @@ class State:
 
     def internal_forces(self):
         """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
-        _internal_forces(self.pack, self.scatter, self.dt)
+        _forces(self.pack, self.scatter, ti.Vector([self.dt, 1.0]))
         f = self.f.to_numpy()[:self.n_nodes]
         _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return f
@@ -1433,17 +1433,24 @@ def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template
 
 
 @ti.func
-def all_forces(st: ti.template(), scatter: ti.template(), dt, commit, checked: ti.template()):
-    """Element and contact forces, two parallel loops where called at a kernel's top level."""
-    element_pass(st, scatter, checked, False)
+def all_forces(st: ti.template(), scatter: ti.template(), dt, commit):
+    """Element (inverted ones flagged) and contact forces, two parallel loops where called at a kernel's top
+    level."""
+    element_pass(st, scatter, True, False)
     for k in range(st.sl_node.shape[0]):
         contact_force(st, k, dt, commit)
 
 
 @ti.kernel
-def _forces_parallel(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
-    """par = dt, commit (0 or 1)."""
-    all_forces(st, scatter, par[0], ti.cast(par[1], ti.i32), True)
+def _forces(st: Pack, scatter: ti.template(), par: ti.types.vector(2, ti.f64)):
+    """Element and contact forces at the current state (contact not committed), par = dt, gather: 0 leaves
+    them in the scatter buffer (the central-difference start), 1 puts every node's assembled force into its
+    row st.f[i] (State.internal_forces; a serial loop, as it is inside a branch). One kernel for both: each
+    copy of the element costs a process seconds of Taichi's front end and of compiling on an empty cache."""
+    all_forces(st, scatter, par[0], 0)
+    if par[1] > 0.0:
+        for i in range(st.x.shape[0]):
+            st.f[i] = node_force(st, scatter, i)
 
 
 @ti.kernel
@@ -1462,17 +1469,10 @@ def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.
     """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
     kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
     bodies, the nodes), while each launch costs ~0.6 ms of Python for the State's argument pack."""
-    all_forces(st, scatter, tda[1], 1, True)
+    all_forces(st, scatter, tda[1], 1)
     bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
     for f in range(st.fib.shape[0]):
         fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
-
-
-@ti.kernel
-def _internal_forces(st: Pack, scatter: ti.template(), dt: ti.f64):
-    all_forces(st, scatter, dt, 0, False)
-    for i in range(st.x.shape[0]):
-        st.f[i] = node_force(st, scatter, i)
 
 
 @ti.kernel
