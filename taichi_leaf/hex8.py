@@ -268,7 +268,7 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
     f_a = (V F S) b_a + Qg gamma_a = (V F S - Qg C / 8) b_a + (Qg h_a) / 8, Qg = Rc Q. Qg / 8 is taken
     once (exact: a power of two), so the h_a = +-1 terms are sums, not products.
 
-    Returns (det F, strain energy of the constant part, hourglass energy) as :func:`element_energy`: an
+    Returns (det F, strain energy of the constant part, hourglass energy; :func:`strain_energies`): an
     energy sample takes forces and energies from one evaluation (where they are unused the compiler drops
     them), and a kernel then holds one copy of the element fewer.
     """
@@ -288,16 +288,24 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
             st.f[j] = st.f[j] + fa     # a plain add: no other thread writes row j (+= would be an atomic)
         else:
             st.f[nodes[a]] += fa
-    return F.determinant(), 0.5 * st.vol[e] * (S * Ee).sum(), 0.5 * (ql * Ql).sum()
+    wi, wh = strain_energies(st, e, Ee, S, ql, Ql)
+    return F.determinant(), wi, wh
 
 
 @ti.func
-def element_energy(st: ti.template(), e):
-    """(strain energy of the constant part, hourglass energy) of element e, and its Cauchy stress."""
+def strain_energies(st: ti.template(), e, Ee, S, ql, Ql):
+    """(strain energy of the constant part, hourglass energy) of element e from its kinematics."""
+    return 0.5 * st.vol[e] * (S * Ee).sum(), 0.5 * (ql * Ql).sum()
+
+
+@ti.func
+def element_state(st: ti.template(), e):
+    """(surface stresses as :func:`surface_stress`, strain energy of the constant part, hourglass energy,
+    Cauchy stress at the centre) of element e from one evaluation: the outputs of the current state."""
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    wi = 0.5 * st.vol[e] * (S * Ee).sum()
-    wh = 0.5 * (ql * Ql).sum()
-    return wi, wh, F @ S @ F.transpose() / F.determinant()
+    sig = F @ S @ F.transpose() / F.determinant()
+    wi, wh = strain_energies(st, e, Ee, S, ql, Ql)
+    return surface_stress_of(st, e, sig, Rc, ql), wi, wh, sig
 
 
 @ti.func
@@ -355,7 +363,13 @@ def surface_stress(st: ti.template(), e):
     (the leaf tangent) [14], [15], and the local face ids (``mesh.HEX_FACES`` rows) of top [16] and bottom [17].
     """
     F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    sl = Rc.transpose() @ (F @ S @ F.transpose() / F.determinant()) @ Rc
+    return surface_stress_of(st, e, F @ S @ F.transpose() / F.determinant(), Rc, ql)
+
+
+@ti.func
+def surface_stress_of(st: ti.template(), e, sig, Rc, ql):
+    """:func:`surface_stress` of element e from its Cauchy stress sig, frame Rc and local hourglass ql."""
+    sl = Rc.transpose() @ sig @ Rc
     hg, R0 = st.hg[e], st.R0[e]
     k = 0                                            # thinnest: largest inverse half-length; of equal
     if hg[1] >= hg[k] * (1.0 - 1e-9):                # ones (a square section) the later, zeta for meshes

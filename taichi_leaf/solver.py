@@ -138,11 +138,12 @@ class StatePack:
         conn=(ti.types.vector(8, ti.i32), 1), bgrad=(ti.types.matrix(8, 3, ti.f64), 1),
         hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
-        # w_el: strain energy of the constant part, hourglass energy, running peak of the surface von Mises
+        # w_el[2]: running peak of the surface von Mises ([0], [1] free since element_results reads
+        # stress.element_rows; the shape kept: saved stages and checkpoints hold it)
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
         # force rows (nodes, then the extra rows of parts: assembly_parts), each element corner's row and
         # each node's extra rows (CSR)
-        sigma=(ti.types.matrix(3, 3, ti.f64), 1), tgt=(ti.types.vector(8, ti.i32), 1), inc_ptr=(ti.i32, 1),
+        tgt=(ti.types.vector(8, ti.i32), 1), inc_ptr=(ti.i32, 1),
         inc=(ti.i32, 1), X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
         load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
@@ -237,7 +238,7 @@ class State:
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
-            w_el=np.zeros((ne, 3)), sigma=np.zeros((ne, 3, 3)),
+            w_el=np.zeros((ne, 3)),
             tgt=tgt, inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=np.zeros((n_rows, 3)),
             bc_kind=spec["bc_kind"], bc_curve=spec["bc_curve"], bc_scale=spec["bc_scale"],
             load_curve=spec["load_curve"], load_scale=spec["load_scale"],
@@ -606,9 +607,9 @@ class State:
 
     def element_results(self):
         """Per element: (strain energy of the constant part, hourglass energy, Cauchy stress (3, 3))."""
-        _eval_elements(self.pack, self.scatter)
-        w = self.w_el.to_numpy()
-        return w[:, 0], w[:, 1], self.sigma.to_numpy()
+        from .stress import CAUCHY, ENERGIES, element_rows
+        r = element_rows(self)
+        return r[:, ENERGIES], r[:, ENERGIES + 1], r[:, CAUCHY:CAUCHY + 9].reshape(-1, 3, 3)
 
     def energies(self):
         """Energy terms at the current time (J) and the balance error, as a dict."""
@@ -1492,13 +1493,6 @@ def _node_external(st: Pack, scatter: ti.template(), t: ti.f64):
 def _half_step_back(st: Pack, scatter: ti.template(), fw: ti.template(), td: ti.types.vector(2, ti.f64)):
     for f in range(st.fib.shape[0]):
         fibre_kinetic(st, scatter, fw, f, td[0], td[1], 0.0, True)
-
-
-@ti.kernel
-def _eval_elements(st: Pack, scatter: ti.template()):
-    for e in range(st.conn.shape[0]):
-        wi, wh, sig = hex8.element_energy(st, e)
-        st.w_el[e][0], st.w_el[e][1], st.sigma[e] = wi, wh, sig
 
 
 @ti.func

@@ -1,6 +1,7 @@
 """Surface stresses of every element (top and bottom faces, ``hex8.surface_stress``) and hot-spot histories.
 
-One kernel evaluates all elements (a State's surface fields, the static state of a road run). A road run's
+One kernel evaluates all elements (``element_rows``: a State's surface fields, the static state of a road run,
+and the centre stresses and strain energies of ``State.element_results``). A road run's
 hot spots and its peak map are evaluated inside the step loop with the State's trace (``State.set_trace``):
 no launch and no host copy per sample. The kernel takes only the State's arrays that the element reads
 (``Geometry``, the same ndarrays): a launch with the whole State pack costs ~7 x more (0.99 against 0.13 ms,
@@ -14,8 +15,8 @@ from . import hex8
 from .mesh import HEX_FACES
 from .solver import StatePack
 
-NS = 19          # hex8.surface_stress's 18 values + the larger von Mises of the two faces [18]
-PEAK = 18
+NS = 30          # hex8.surface_stress's 18 values, the larger von Mises of the two faces [18], the strain
+PEAK, ENERGIES, CAUCHY = 18, 19, 21         # energies [19:21] and the centre's Cauchy stress (3x3, row-major) [21:30]
 _Row = ti.types.vector(NS, ti.f64)
 HOT_COLUMNS = ("top_sxx", "top_vm", "bottom_sxx", "bottom_vm")   # per hot spot, MPa in stress.csv
 _GEOMETRY = ("conn", "bgrad", "hc", "vol", "R0", "hg", "lam_mu", "x")     # what hex8.surface_stress reads
@@ -29,25 +30,30 @@ def geometry(st):
 
 
 @ti.kernel
-def _surface(g: Geometry, out: ti.types.ndarray(dtype=_Row, ndim=1)):
+def _element_rows(g: Geometry, out: ti.types.ndarray(dtype=_Row, ndim=1)):
     for e in range(g.conn.shape[0]):
-        s = hex8.surface_stress(g, e)
+        s, wi, wh, sig = hex8.element_state(g, e)
         for c in ti.static(range(18)):
             out[e][c] = s[c]
         out[e][PEAK] = ti.max(s[12], s[13])
+        out[e][ENERGIES], out[e][ENERGIES + 1] = wi, wh
+        for c in ti.static(range(9)):
+            out[e][CAUCHY + c] = sig[c // 3, c % 3]
 
 
-def _evaluate(st):
+def element_rows(st):
+    """(ne, NS) array of every element's outputs in the current state (columns above): one kernel, one copy
+    of the element in every process for all of them."""
     out = ti.ndarray(_Row, st.n_elements)
-    _surface(geometry(st), out)
-    return out
+    _element_rows(geometry(st), out)
+    return out.to_numpy()
 
 
 def surface_stress(st):
     """Surface stresses of the current state as numpy arrays (Pa): ``stress_top``, ``stress_bottom`` (ne, 6)
     Voigt, ``von_mises_top``, ``von_mises_bottom`` (ne,), ``sigma_xx_top``, ``sigma_xx_bottom`` (ne,) along
     the leaf, and ``faces`` (ne, 2, 4) the node ids of the top and bottom faces."""
-    r = _evaluate(st).to_numpy()
+    r = element_rows(st)
     faces = st.mesh.hexes[np.arange(st.n_elements)[:, None, None], HEX_FACES[r[:, 16:18].astype(int)]]
     return dict(stress_top=r[:, 0:6], stress_bottom=r[:, 6:12], von_mises_top=r[:, 12], von_mises_bottom=r[:, 13],
                 sigma_xx_top=r[:, 14], sigma_xx_bottom=r[:, 15], faces=faces)
@@ -91,7 +97,7 @@ class Recorder:
         for e in named:
             if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e < ne:
                 raise ValueError(f"hot spot element {e!r}: the mesh has elements 0..{ne - 1}")
-        self.static = _evaluate(st).to_numpy()[:, PEAK]
+        self.static = element_rows(st)[:, PEAK]
         leaf = np.asarray(st.mesh.cell_data.get("leaf_id", np.ones(ne, int)))
         xc = st.mesh.points[st.mesh.hexes].mean(axis=1)[:, 0]
         picks = [(int(sel[np.argmax(self.static[sel])]), "leaf peak") for sel in
