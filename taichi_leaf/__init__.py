@@ -63,7 +63,9 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     was no faster with them (66.5 against 54.1 us; README, "Compile time"). None takes the environment's
     TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a sweep or a
     diagnosis inherit the choice. TAICHI_LEAF_FRONTEND_MEMO='0' leaves Taichi's Python front end without
-    taichi_leaf.frontend_memo (default '1': memoised, the same IR in less than half the time).
+    taichi_leaf.frontend_memo (default '1': memoised, the same IR in less than half the time). On the CPU,
+    ndarray to_numpy / from_numpy copy host memory (taichi_leaf.host_copy) instead of compiling Taichi's
+    conversion kernels.
 
     Calling it again with the same settings is a no-op; other settings re-initialise Taichi
     (which drops every field created before).

@@ -1418,9 +1418,9 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
 @ti.func
 def element_pass(st: ti.template(), scatter: ti.template(), checked: ti.template(), energy: ti.template()):
     """Every element's forces into the force rows (checked: an inverted element is flagged for the step
-    loop; energy: the energies summed, element_force_at), a parallel loop where called at a kernel's top level: over the elements (scatter = 1), or over
-    P = scatter contiguous parts (assembly_parts), each one iteration in PART_GRAIN so that Taichi gives the
-    parts to different threads."""
+    loop; energy: the energies summed, element_force_at), a parallel loop where called at a kernel's top
+    level: over the elements (scatter = 1), or over P = scatter contiguous parts (assembly_parts), each one
+    iteration in PART_GRAIN so that Taichi gives the parts to different threads."""
     if ti.static(scatter >= 2):
         ne = st.conn.shape[0]
         for t in range(scatter * PART_GRAIN):
