@@ -70,10 +70,10 @@ def check(what, key, out, disk_b, memory_b, steps=None, elements=None):
     run = ""
     if steps is not None:     # a number, or (fewest, most): a step the State measures lies between
         lo, steps = (steps, steps) if isinstance(steps, (int, float)) else steps
-        wall = PROCESS_START_S + steps * elements * WALL_PER_ELEMENT_STEP
-        wall_lo = PROCESS_START_S + lo * elements * WALL_PER_ELEMENT_STEP
+        wall_of = [PROCESS_START_S + n * elements * WALL_PER_ELEMENT_STEP for n in (lo, steps)]
+        wall = wall_of[1]
         run = (f"{steps:.3g} time steps, {_wall(wall)}" if lo == steps else
-               f"{lo:.3g} to {steps:.3g} time steps, {_wall(wall_lo)} to {_wall(wall)}")
+               f"{lo:.3g} to {steps:.3g} time steps, {_wall(wall_of[0])} to {_wall(wall)}")
         run += " of wall time on 2 CPU cores, "
     print(f"{what}: about {run}{_bytes(disk_b)} of files, {_bytes(memory_b)} of memory", flush=True)
     free, avail = free_disk(out), available_memory()

@@ -24,6 +24,7 @@ def install():
         from taichi._lib import core
         from taichi.lang import impl
         from taichi.lang._ndarray import Ndarray
+        from taichi.lang.util import to_numpy_type
     except ImportError:
         return False
     names = ("_ndarray_to_numpy", "_ndarray_matrix_to_numpy", "_ndarray_from_numpy", "_ndarray_matrix_from_numpy")
@@ -35,7 +36,6 @@ def install():
         """A numpy view of ndarray ``nd``'s memory, or None where it is not host memory."""
         if impl.current_cfg().arch not in cpu:
             return None
-        from taichi.lang.util import to_numpy_type
         impl.get_runtime().sync()       # (CPU launches return when done; this keeps that an assumption of Taichi's)
         shape = tuple(nd.arr.total_shape())
         dtype = np.dtype(to_numpy_type(nd.dtype))

@@ -3,7 +3,8 @@
 Each part runs alone in a serial loop of its own kernel (the fused loop's structure) for the same number
 of steps: element forces, contact forces (the step loop's evaluation of every slave: stick forces and skip
 countdowns advance), the contact search (per call, divided by the search interval), rigid bodies, the fibre
-(node) updates; the whole step is ``State.advance``. The parts that change the state run on it and the state is restored afterwards.
+(node) updates; the whole step is ``State.advance``. The parts that change the state run on it and the state
+is restored afterwards.
 """
 
 import time
