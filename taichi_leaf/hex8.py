@@ -29,7 +29,6 @@ XI = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
 # Hourglass base vectors h_alpha at the nodes, shape (8, 4).
 H = np.column_stack([XI[:, 1] * XI[:, 2], XI[:, 2] * XI[:, 0], XI[:, 0] * XI[:, 1],
                      XI[:, 0] * XI[:, 1] * XI[:, 2]])
-_H = tuple(tuple(int(v) for v in row) for row in H)   # compile-time constants for the kernels
 GAUSS2 = XI / np.sqrt(3.0)   # 2x2x2 Gauss points (weights 1)
 
 
@@ -132,6 +131,18 @@ def hourglass_stress(ql, hg):
     return Q
 
 
+def hourglass_coefficients(hg):
+    """The 15 distinct products of :func:`hourglass_stress`'s stiffness (ne, 15), over 64, that the kernels'
+    :func:`hourglass_force_ti` takes: bending s_n (ia^2, ib^2, ic^2, nu ia ib, nu ia ic, nu ib ic), twist
+    s_s (ib^2 + ic^2, ia^2 + ic^2, ia^2 + ib^2, ia ib, ia ic, ib ic), warping (k4x, k4y, k4z). The 1/64
+    (exact: a power of two) takes the two 1/8 of q and of the forces into the stiffness."""
+    ia, ib, ic, s_n, s_s, nu, k4x, k4y, k4z = np.asarray(hg, float).T
+    return np.column_stack([s_n * ia ** 2, s_n * ib ** 2, s_n * ic ** 2,
+                            s_n * nu * ia * ib, s_n * nu * ia * ic, s_n * nu * ib * ic,
+                            s_s * (ib ** 2 + ic ** 2), s_s * (ia ** 2 + ic ** 2), s_s * (ia ** 2 + ib ** 2),
+                            s_s * ia * ib, s_s * ia * ic, s_s * ib * ic, k4x, k4y, k4z]) / 64
+
+
 def element_max_frequency(geo, material):
     """Highest natural circular frequency of each free element with its lumped masses (m,) in rad/s.
 
@@ -199,62 +210,91 @@ def internal_forces(xe, geo, material):
 # ---------------------------------------------------------------- Taichi
 
 @ti.func
-def polar_rot(F):
-    """Rotation of F = R U by Newton's iteration R <- (R + R^-T)/2.
+def newton_polar_step(R):
+    """One Newton step R <- (R + R^-T) / 2 towards the rotation of R's polar decomposition: objective, and it
+    squares the error of the stretch (the singular values go to (s + 1 / s) / 2)."""
+    return 0.5 * (R + R.inverse().transpose())
 
-    Each iteration is objective and squares the error; F is within a small strain of a rotation, so
-    three iterations leave an error of order strain^8 (1e-16 at 1 % strain).
+
+@ti.func
+def polar_rot(F, Ee):
+    """Rotation of F = R U (Green-Lagrange strain Ee) by Newton's iteration, from R = F (I - E).
+
+    The start's stretch U (I - E), U = (I + 2E)^1/2, is I - 3/2 E^2 + O(E^3), so two steps leave an error of
+    ~0.6 |E|^8 (1e-15 at 1.4 % strain; the three steps from F that this replaced left |E|^8 / 128). Above
+    1.4 % (Frobenius norm of E) a third step (error 1e-16 at 10 %, 6e-12 at 22 %), above 25 % the start is F
+    itself (I - E loses its positiveness at 100 %), three steps as before. A step's inverse costs a division:
+    the element's longest chain of dependent operations (one step fewer: 0.93x its time).
     """
+    e2 = (Ee * Ee).sum()
     R = F
-    for _ in ti.static(range(3)):
-        R = 0.5 * (R + R.inverse().transpose())
+    if e2 < 0.0625:
+        R = F - F @ Ee
+    R = newton_polar_step(newton_polar_step(R))
+    if e2 > 2e-4:
+        R = newton_polar_step(R)
     return R
 
 
 @ti.func
-def hourglass_stress_ti(ql, hg):
-    """Taichi twin of :func:`hourglass_stress` for one element (ql 3x4, hg 9-vector)."""
-    ia, ib, ic, s_n, s_s, nu = hg[0], hg[1], hg[2], hg[3], hg[4], hg[5]
+def hourglass_force_ti(q8, k):
+    """:func:`hourglass_stress` of ql = q8 / 8, over 8 (the hourglass forces' 1/8 taken in), from the element's
+    :func:`hourglass_coefficients` k: Q = K ql / 8 = (K / 64) q8, exact in the powers of two."""
     Q = ti.Matrix.zero(ti.f64, 3, 4)
-    e1, e2 = ql[0, 2] * ia, ql[2, 0] * ic
-    Q[0, 2], Q[2, 0] = s_n * ia * (e1 + nu * e2), s_n * ic * (e2 + nu * e1)
-    e1, e2 = ql[0, 1] * ia, ql[1, 0] * ib
-    Q[0, 1], Q[1, 0] = s_n * ia * (e1 + nu * e2), s_n * ib * (e2 + nu * e1)
-    e1, e2 = ql[1, 2] * ib, ql[2, 1] * ic
-    Q[1, 2], Q[2, 1] = s_n * ib * (e1 + nu * e2), s_n * ic * (e2 + nu * e1)
-    g1 = ql[0, 0] * ic + ql[2, 2] * ia
-    g2 = ql[1, 1] * ic + ql[2, 2] * ib
-    g3 = ql[0, 0] * ib + ql[1, 1] * ia
-    Q[0, 0] = s_s * (g1 * ic + g3 * ib)
-    Q[1, 1] = s_s * (g2 * ic + g3 * ia)
-    Q[2, 2] = s_s * (g1 * ia + g2 * ib)
-    Q[0, 3], Q[1, 3], Q[2, 3] = ql[0, 3] * hg[6], ql[1, 3] * hg[7], ql[2, 3] * hg[8]
+    Q[0, 1], Q[1, 0] = k[0] * q8[0, 1] + k[3] * q8[1, 0], k[1] * q8[1, 0] + k[3] * q8[0, 1]
+    Q[0, 2], Q[2, 0] = k[0] * q8[0, 2] + k[4] * q8[2, 0], k[2] * q8[2, 0] + k[4] * q8[0, 2]
+    Q[1, 2], Q[2, 1] = k[1] * q8[1, 2] + k[5] * q8[2, 1], k[2] * q8[2, 1] + k[5] * q8[1, 2]
+    Q[0, 0] = k[6] * q8[0, 0] + k[9] * q8[1, 1] + k[10] * q8[2, 2]
+    Q[1, 1] = k[9] * q8[0, 0] + k[7] * q8[1, 1] + k[11] * q8[2, 2]
+    Q[2, 2] = k[10] * q8[0, 0] + k[11] * q8[1, 1] + k[8] * q8[2, 2]
+    Q[0, 3], Q[1, 3], Q[2, 3] = k[12] * q8[0, 3], k[13] * q8[1, 3], k[14] * q8[2, 3]
     return Q
 
 
 @ti.func
+def hourglass_sums(xs):
+    """sum_a h_alpha,a x_a (3 x 4, column alpha) of the 8 node vectors xs by a butterfly over the pairs
+    (a, a + 4) that differ in zeta only: 18 sums a component instead of 28."""
+    d = [xs[a + 4] - xs[a] for a in ti.static(range(4))]
+    c, s = d[2] - d[0], d[3] - d[1]
+    h3 = (xs[0] + xs[2] + xs[4] + xs[6]) - (xs[1] + xs[3] + xs[5] + xs[7])
+    return ti.Matrix.cols([c + s, c - s, h3, (d[2] + d[0]) - (d[3] + d[1])])
+
+
+_SPREAD_SIGN = (1, 1, 1, -1, 1, -1, 1, 1)
+
+
+@ti.func
+def hourglass_spread(Q):
+    """Node a's sum_alpha h_alpha,a Q[:, alpha] of a 3 x 4 Q, for the 8 nodes, by a butterfly (12 sums a
+    component instead of 24); node a's is returned times _SPREAD_SIGN[a] (its sign goes into the caller's
+    add)."""
+    q = [ti.Vector([Q[0, k], Q[1, k], Q[2, k]]) for k in ti.static(range(4))]
+    p, m, u, w = q[0] + q[1], q[0] - q[1], q[2] + q[3], q[2] - q[3]
+    return [p + w, m - w, w - p, m + w, u - p, m + u, p + u, m - u]
+
+
+@ti.func
 def element_kinematics(st: ti.template(), e):
-    """F, Green-Lagrange E, PK2 S, frame Rc and local hourglass q, Q of element e.
+    """F, Green-Lagrange E, PK2 S, frame Rc, and the local hourglass q8 = 8 q and Q8 = Q / 8 of element e.
 
     q_alpha = sum_a gamma_alpha,a x_a is computed as (sum_a h_alpha,a x_a - F C_alpha) / 8, which needs
-    only the 12 numbers C = h . X per element instead of the 32 gammas.
+    only the 12 numbers C = h . X per element instead of the 32 gammas; the 1/8 (and that of the forces,
+    f = ... + Rc Q gamma, gamma = (h - C b) / 8) goes into the stiffness (hourglass_force_ti).
     """
-    F = ti.Matrix.zero(ti.f64, 3, 3)
-    xh = ti.Matrix.zero(ti.f64, 3, 4)
     nodes, b = st.conn[e], st.bgrad[e]
+    xs = [st.x[nodes[a]] for a in ti.static(range(8))]
+    F = ti.Matrix.zero(ti.f64, 3, 3)
     for a in ti.static(range(8)):
-        xa = st.x[nodes[a]]
-        F += xa.outer_product(ti.Vector([b[a, 0], b[a, 1], b[a, 2]]))
-        for k in ti.static(range(4)):
-            xh[:, k] += _H[a][k] * xa
+        F += xs[a].outer_product(ti.Vector([b[a, 0], b[a, 1], b[a, 2]]))
+    xh = hourglass_sums(xs)
     lam, mu = st.lam_mu[e][0], st.lam_mu[e][1]
     I = ti.Matrix.identity(ti.f64, 3)
     Ee = 0.5 * (F.transpose() @ F - I)
     S = lam * Ee.trace() * I + 2.0 * mu * Ee
-    Rc = polar_rot(F) @ st.R0[e]
-    ql = Rc.transpose() @ ((xh - F @ st.hc[e].transpose()) * 0.125)
-    Ql = hourglass_stress_ti(ql, st.hg[e])
-    return F, Ee, S, Rc, ql, Ql
+    Rc = polar_rot(F, Ee) @ st.R0[e]
+    q8 = Rc.transpose() @ (xh - F @ st.hc[e].transpose())
+    return F, Ee, S, Rc, q8, hourglass_force_ti(q8, st.hk[e])
 
 
 @ti.func
@@ -272,40 +312,41 @@ def element_force(st: ti.template(), e, scatter: ti.template()):
     energy sample takes forces and energies from one evaluation (where they are unused the compiler drops
     them), and a kernel then holds one copy of the element fewer.
     """
-    F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    Qg8 = Rc @ (0.125 * Ql)
+    F, Ee, S, Rc, q8, Q8 = element_kinematics(st, e)
+    Qg8 = Rc @ Q8
     P = st.vol[e] * (F @ S) - Qg8 @ st.hc[e]
     nodes, b = st.conn[e], st.bgrad[e]
+    qh = hourglass_spread(Qg8)
     for a in ti.static(range(8)):
         fa = P @ ti.Vector([b[a, 0], b[a, 1], b[a, 2]])
-        for k in ti.static(range(4)):
-            if ti.static(_H[a][k] > 0):
-                fa += Qg8[:, k]
-            else:
-                fa -= Qg8[:, k]
+        if ti.static(_SPREAD_SIGN[a] > 0):
+            fa += qh[a]
+        else:
+            fa -= qh[a]
         if ti.static(scatter >= 2):
             j = st.tgt[e][a]
             st.f[j] = st.f[j] + fa     # a plain add: no other thread writes row j (+= would be an atomic)
         else:
             st.f[nodes[a]] += fa
-    wi, wh = strain_energies(st, e, Ee, S, ql, Ql)
+    wi, wh = strain_energies(st, e, Ee, S, q8, Q8)
     return F.determinant(), wi, wh
 
 
 @ti.func
-def strain_energies(st: ti.template(), e, Ee, S, ql, Ql):
-    """(strain energy of the constant part, hourglass energy) of element e from its kinematics."""
-    return 0.5 * st.vol[e] * (S * Ee).sum(), 0.5 * (ql * Ql).sum()
+def strain_energies(st: ti.template(), e, Ee, S, q8, Q8):
+    """(strain energy of the constant part, hourglass energy q . Q / 2 = q8 . Q8 / 2) of element e from its
+    kinematics."""
+    return 0.5 * st.vol[e] * (S * Ee).sum(), 0.5 * (q8 * Q8).sum()
 
 
 @ti.func
 def element_state(st: ti.template(), e):
     """(surface stresses as :func:`surface_stress`, strain energy of the constant part, hourglass energy,
     Cauchy stress at the centre) of element e from one evaluation: the outputs of the current state."""
-    F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
+    F, Ee, S, Rc, q8, Q8 = element_kinematics(st, e)
     sig = F @ S @ F.transpose() / F.determinant()
-    wi, wh = strain_energies(st, e, Ee, S, ql, Ql)
-    return surface_stress_of(st, e, sig, Rc, ql), wi, wh, sig
+    wi, wh = strain_energies(st, e, Ee, S, q8, Q8)
+    return surface_stress_of(st, e, sig, Rc, 0.125 * q8), wi, wh, sig
 
 
 @ti.func
@@ -362,8 +403,8 @@ def surface_stress(st: ti.template(), e):
     one [6:12], their von Mises [12], [13], the normal stress along the element axis closest to global x
     (the leaf tangent) [14], [15], and the local face ids (``mesh.HEX_FACES`` rows) of top [16] and bottom [17].
     """
-    F, Ee, S, Rc, ql, Ql = element_kinematics(st, e)
-    return surface_stress_of(st, e, F @ S @ F.transpose() / F.determinant(), Rc, ql)
+    F, Ee, S, Rc, q8, Q8 = element_kinematics(st, e)
+    return surface_stress_of(st, e, F @ S @ F.transpose() / F.determinant(), Rc, 0.125 * q8)
 
 
 @ti.func

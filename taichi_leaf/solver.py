@@ -138,6 +138,7 @@ class StatePack:
         conn=(ti.types.vector(8, ti.i32), 1), bgrad=(ti.types.matrix(8, 3, ti.f64), 1),
         hc=(ti.types.matrix(4, 3, ti.f64), 1), vol=(ti.f64, 1),
         R0=(ti.types.matrix(3, 3, ti.f64), 1), hg=(ti.types.vector(9, ti.f64), 1),
+        hk=(ti.types.vector(15, ti.f64), 1),
         # w_el[2]: running peak of the surface von Mises ([0], [1] free since element_results reads
         # stress.element_rows; the shape kept: saved stages and checkpoints hold it)
         lam_mu=(ti.types.vector(2, ti.f64), 1), w_el=(vec3, 1),
@@ -183,12 +184,15 @@ Pack = StatePack.type
 # Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
 # the force rows and their assembly (their sizes are the loop structure's: a parallel State may go on from a fused one).
 _ASSEMBLY_ARRAYS = {"f", "tgt", "inc_ptr", "inc"}
+# The elements' hourglass coefficients (hex8.hourglass_coefficients of hg) are built with every State from its
+# mesh and material: neither taken over nor in checkpoints (which need not hold what the mesh gives).
+_DERIVED_ARRAYS = {"hk"}
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
                 "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "fib_inv", "trace", "trace_el",
-                "trace_grp"} | _ASSEMBLY_ARRAYS
+                "trace_grp"} | _ASSEMBLY_ARRAYS | _DERIVED_ARRAYS
 # not in checkpoints: inputs the loads rebuild, the trace rows, and the force rows (zero between steps) with their
 # assembly, whose size is the thread count's (a checkpoint resumes on a machine with other cores)
-_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"} | _ASSEMBLY_ARRAYS
+_SCRATCH_ARRAYS = {"curve_tab", "trace", "trace_el", "trace_grp"} | _ASSEMBLY_ARRAYS | _DERIVED_ARRAYS
 
 
 class State:
@@ -237,6 +241,7 @@ class State:
         zeros3 = np.zeros((nn, 3))
         data = dict(
             conn=hexes, bgrad=geo["bgrad"], hc=geo["hc"], vol=geo["vol"], R0=geo["R0"], hg=geo["hg"],
+            hk=hex8.hourglass_coefficients(geo["hg"]),
             lam_mu=np.tile([material.lam, material.mu], (ne, 1)),
             w_el=np.zeros((ne, 3)),
             tgt=tgt, inc_ptr=ptr, inc=inc, X=pts, x=pts, v=zeros3, m=node_mass, f=np.zeros((n_rows, 3)),

@@ -19,7 +19,7 @@ NS = 30          # hex8.surface_stress's 18 values, the larger von Mises of the 
 PEAK, ENERGIES, CAUCHY = 18, 19, 21         # energies [19:21] and the centre's Cauchy stress (3x3, row-major) [21:30]
 _Row = ti.types.vector(NS, ti.f64)
 HOT_COLUMNS = ("top_sxx", "top_vm", "bottom_sxx", "bottom_vm")   # per hot spot, MPa in stress.csv
-_GEOMETRY = ("conn", "bgrad", "hc", "vol", "R0", "hg", "lam_mu", "x")     # what hex8.surface_stress reads
+_GEOMETRY = ("conn", "bgrad", "hc", "vol", "R0", "hg", "hk", "lam_mu", "x")     # what hex8.surface_stress reads
 Geometry = ti.types.argpack(**{k: ti.types.ndarray(dtype=StatePack.members[k][0], ndim=StatePack.members[k][1])
                                for k in _GEOMETRY})
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import taichi as ti
 
 from im_element import im_stiffness
 from taichi_leaf import hex8, loads, mesh as meshmod
@@ -169,3 +170,57 @@ def test_bad_mesh_inputs_are_named():
 def test_non_physical_material_is_refused(kwargs, name):
     with pytest.raises(ValueError, match=name):
         Material(**kwargs)
+
+
+M3 = ti.types.matrix(3, 3, ti.f64)
+
+
+@ti.kernel
+def _polar(F: ti.types.ndarray(dtype=M3, ndim=1), out: ti.types.ndarray(dtype=M3, ndim=1)):
+    for i in range(F.shape[0]):
+        Fi = F[i]
+        out[i] = hex8.polar_rot(Fi, 0.5 * (Fi.transpose() @ Fi - ti.Matrix.identity(ti.f64, 3)))
+
+
+@pytest.mark.parametrize("strain, tol", [(1e-3, 1e-14), (6e-3, 1e-14), (0.012, 1e-14), (0.05, 1e-14), (0.1, 1e-14),
+                                         (0.2, 1e-11), (0.6, 3e-3)])
+def test_kernel_polar_rotation_matches_the_svd_in_every_regime(strain, tol):
+    """hex8.polar_rot against the SVD's rotation for F = Q U, |U - I| = strain (Frobenius), random Q and U.
+    Tolerances from the error of the iteration (its docstring; round-off 1e-14): two Newton steps from
+    F (I - E) up to |E| = 1.4 %, three above, three from F above 25 % (the 0.6 case: ~1e-3, as before)."""
+    rng = np.random.default_rng(7)
+    n = 200
+    A = rng.standard_normal((n, 3, 3))
+    A = A + A.transpose(0, 2, 1)
+    U = np.eye(3) + strain * A / np.linalg.norm(A, axis=(1, 2))[:, None, None]
+    Q = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]
+    Q *= np.sign(np.linalg.det(Q))[:, None, None]
+    F, out = ti.ndarray(M3, n), ti.ndarray(M3, n)
+    F.from_numpy(Q @ U)
+    _polar(F, out)
+    assert np.abs(out.to_numpy() - hex8.polar_rotation(Q @ U)).max() < tol
+
+
+@ti.kernel
+def _butterflies(x: ti.types.ndarray(dtype=ti.types.vector(3, ti.f64), ndim=1),
+                 sums: ti.types.ndarray(dtype=ti.types.matrix(3, 4, ti.f64), ndim=1),
+                 spread: ti.types.ndarray(dtype=ti.types.vector(3, ti.f64), ndim=1)):
+    xs = [x[a] for a in ti.static(range(8))]
+    xh = hex8.hourglass_sums(xs)
+    sums[0] = xh
+    qh = hex8.hourglass_spread(xh)
+    for a in ti.static(range(8)):
+        spread[a] = hex8._SPREAD_SIGN[a] * qh[a]
+
+
+def test_hourglass_butterflies_equal_the_sums_over_the_base_vectors():
+    """The element's butterflies against the hourglass base vectors H (8 x 4): sum_a H[a, k] x_a and, for a
+    3 x 4 Q, node a's sum_k H[a, k] Q[:, k] (sign table included); exact up to round-off (sums of +-x)."""
+    x = np.random.default_rng(5).standard_normal((8, 3))
+    xa, sums, spread = ti.ndarray(ti.types.vector(3, ti.f64), 8), ti.ndarray(ti.types.matrix(3, 4, ti.f64), 1), \
+        ti.ndarray(ti.types.vector(3, ti.f64), 8)
+    xa.from_numpy(x)
+    _butterflies(xa, sums, spread)
+    xh = x.T @ hex8.H
+    assert np.abs(sums.to_numpy()[0] - xh).max() < 1e-14
+    assert np.abs(spread.to_numpy() - hex8.H @ xh.T).max() < 1e-13
