@@ -285,10 +285,13 @@ def search_slave(st: ti.template(), k):
     st.sl_seg[k] = best
     st.sl_xi[k] = ti.Vector([best_xi, best_eta])
     # a node open by more than it can close in the next steps skips their projections (open_state)
+    skipping = st.sl_state[k] < -1
     st.sl_state[k] = 0
     if best >= 0:
         p, t1, t2, N = quad_point(st, best, best_xi, best_eta)
         g = (xs - p).dot(t1.cross(t2).normalized())
+        if skipping and g < 0.0 and ti.abs(best_xi) < 1.0 and ti.abs(best_eta) < 1.0:
+            ti.atomic_add(st.alarms[1], 1)    # pressed in during a skip the search ends (contact_force)
         st.sl_state[k] = open_state(g, st.pair_par[st.sl_pair[k]][4])
         if st.sl_state[k] < 0:
             st.sl_gap[k] = g
@@ -377,6 +380,8 @@ def contact_force(st: ti.template(), k, dt, commit):
     elif s >= 0:
         i = st.sl_node[k]
         g, n, N, w, dw, apart = contact_frame(st, k, commit, old == -1)
+        if old == -1 and g < 0.0:       # pressed in at the end of a skip: it closed faster than the bound
+            ti.atomic_add(st.alarms[1], 1)
         if g < 0.0:
             par = st.pair_par[st.sl_pair[k]]
             kn = w * st.seg_eps[s] * st.sl_area[k]

@@ -148,7 +148,7 @@ class StatePack:
         inc=(ti.i32, 1), X=(vec3, 1), x=(vec3, 1), v=(vec3, 1), m=(ti.f64, 1), f=(vec3, 1),
         bc_kind=(ivec3, 1), bc_curve=(ivec3, 1), bc_scale=(vec3, 1), load_curve=(ivec3, 1),
         load_scale=(vec3, 1), w_node=(vec3, 1), curve_tab=(ti.f64, 2), curve_meta=(vec3, 1),
-        bad_element=(ti.i32, 1), sums=(ti.f64, 1),
+        alarms=(ti.i32, 1), sums=(ti.f64, 1),
         # contact: master segments, slave nodes and their state, the bucket grid
         seg_nodes=(ti.types.vector(4, ti.i32), 1), seg_set=(ti.i32, 1), seg_eps=(ti.f64, 1),
         sl_node=(ti.i32, 1), sl_target=(ti.i32, 1), sl_pair=(ti.i32, 1), sl_area=(ti.f64, 1),
@@ -184,9 +184,10 @@ Pack = StatePack.type
 # Fibres and their scaling (fib, fib_par) belong to each State's solver and links, too; so do the trace and
 # the force rows and their assembly (their sizes are the loop structure's: a parallel State may go on from a fused one).
 _ASSEMBLY_ARRAYS = {"f", "tgt", "inc_ptr", "inc"}
-# The elements' hourglass coefficients (hex8.hourglass_coefficients of hg) are built with every State from its
-# mesh and material: neither taken over nor in checkpoints (which need not hold what the mesh gives).
-_DERIVED_ARRAYS = {"hk"}
+# Built with every State, neither taken over nor in checkpoints: the elements' hourglass coefficients
+# (hex8.hourglass_coefficients of hg, from its mesh and material) and the alarms, transient flags read and
+# cleared after every advance ([0]: an inverted element or -1, [1]: contact nodes found pressed in after a skip).
+_DERIVED_ARRAYS = {"hk", "alarms"}
 _LOAD_ARRAYS = {"bc_kind", "bc_curve", "bc_scale", "load_curve", "load_scale", "curve_tab", "curve_meta",
                 "pair_par", "rb_par", "rb", "link", "sd", "fib", "fib_par", "fib_inv", "trace", "trace_el",
                 "trace_grp"} | _ASSEMBLY_ARRAYS | _DERIVED_ARRAYS
@@ -250,7 +251,7 @@ class State:
             # per-node work: external, prescribed motion, damping (no atomics in the loop; only their sums are
             # read, and a free fibre keeps its nodes' in its first node's row: fibre_update_free)
             w_node=zeros3,
-            curve_tab=tab, curve_meta=meta, bad_element=np.full(1, -1),
+            curve_tab=tab, curve_meta=meta, alarms=np.array([-1, 0]),
             sums=np.zeros(N_SUMS + 3))   # + rigid-body work accumulators (see bodies_step)
         nb = len(spec["rb_par"])
         linked = spec["link_body"] >= 0
@@ -655,9 +656,16 @@ class State:
         self._trace_n = (self.step + n_steps) // trace - self.step // trace if trace else 0
         self.step += n_steps
         self.time += n_steps * self.dt
-        bad = int(self.bad_element[0])
+        alarms = self.alarms.to_numpy()
+        if alarms[1] > 0:
+            self.alarms.from_numpy(np.array([alarms[0], 0]))
+            warnings.warn(f"{alarms[1]} contact node(s) pressed into their segment after a skip within steps "
+                          f"{self.step - n_steps}..{self.step} (t <= {self.time:.6g} s): they closed faster than "
+                          f"Solver.contact_skip_speed = {self.solver.contact_skip_speed:g} m/s (open_state); raise it",
+                          RuntimeWarning)
+        bad = int(alarms[0])
         if bad >= 0:
-            self.bad_element[0] = -1
+            self.alarms.from_numpy(np.array([-1, 0]))
             raise InstabilityError(
                 f"element {bad} inverted (det F <= 0) within steps {self.step - n_steps}..{self.step} "
                 f"(t <= {self.time:.6g} s): likely causes are a load or prescribed motion too violent for the "
@@ -1295,7 +1303,7 @@ def element_force_at(st: ti.template(), scatter: ti.template(), checked: ti.temp
     det, wi, wh = hex8.element_force(st, e, scatter)
     if ti.static(checked):
         if det <= 0.0:
-            st.bad_element[0] = e
+            st.alarms[0] = e
     if ti.static(energy):
         st.sums[1] += wi
         st.sums[2] += wh

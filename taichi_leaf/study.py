@@ -64,6 +64,11 @@ SPEED = 20.0
 # in-plane modes below 200 Hz move < 0.7 %). The 1,740-element file mesh costs ~10x more per simulated second (README, road-run figures).
 ROAD_MESH = {"element_length": 0.06, "through_thickness": 1, "across_width": 1}
 ROAD_FIBRE_DT = 5.0e-6
+# Bound (m/s) on the speed at which an open contact node of a road run closes on its segment
+# (Solver.contact_skip_speed; the default 5 m/s is for any model): the default spring's open nodes closed at
+# up to 0.037 m/s on class C roads (10 ms samples), 13x below. A node found pressed in after a skip makes
+# State.advance warn (the bound was too low); 0.5 instead of 5 m/s skips 50 of the 116 projections a step.
+ROAD_SKIP_SPEED = 0.5
 _MESH_FIELDS = {"element_length": "element_length", "through_thickness": "n_thickness", "across_width": "n_width"}
 ROAD_KEYS = {"class", "speed", "duration", "seed", "fade", "skip"}
 
@@ -141,12 +146,13 @@ def road_solver(mass_scaling_dt=None, fibre_scaling_dt=None):
     """Solver of the three road-run stages (energy samples every 200 steps in the preload and static load).
     fibre_scaling_dt "auto": ROAD_FIBRE_DT, lowered to what the spring allows (Solver.fibre_scaling_fit).
     Contact search every 50 steps: leaves sliding at 1 m/s move 0.25 mm in 50 steps of 5 us, against
-    60 mm segments (in between every slave re-projects onto its segment)."""
+    60 mm segments (in between every slave re-projects onto its segment). Open contact nodes skip their
+    projections as if they closed at up to ROAD_SKIP_SPEED (Solver.contact_skip_speed)."""
     from .config import Solver
     auto = fibre_scaling_dt == "auto"
     return Solver(energy_every=200, mass_scaling_dt=mass_scaling_dt,
                   fibre_scaling_dt=ROAD_FIBRE_DT if auto else fibre_scaling_dt, fibre_scaling_fit=auto,
-                  contact_search_every=50)
+                  contact_search_every=50, contact_skip_speed=ROAD_SKIP_SPEED)
 
 
 def _fail(path, msg):

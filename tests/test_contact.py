@@ -1,6 +1,7 @@
 """Contact and friction against the friction law, Coulomb mechanics, a patch test and the energy balance."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -350,7 +351,9 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_sp
     ~0.6 m/s) skips open nodes (open_state): every skipped node is open against the numpy closest point
     of the whole master surface, and the nodes projected after a skip (three iterations from a warm start
     up to 50 steps old) are exact as well. 0.02 m/s, below the closing speed, must be caught skipping
-    nodes that have pressed into the surface: the check can fail."""
+    nodes that have pressed into the surface: the check can fail; and advance must warn about them (the
+    alarm where a skip ends, at the node's next projection or the search), where the faster bounds never
+    warn."""
     lower = meshmod.box_mesh(0.08, 0.06, 0.004, 8, 6, 1, origin=(0, 0, -0.004))
     upper = meshmod.box_mesh(0.05, 0.04, 0.004, 7, 5, 1, origin=(0.013, 0.011, 0.0))
     for part in (lower, upper):
@@ -361,9 +364,12 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_sp
                         loads.Fixed("upper", "yz")], Solver(contact_search_every=50, contact_skip_speed=skip_speed),
                contact=[ContactPair("upper.z0", "lower.z1")])
     cd = st.contact_data
-    closest_gap, skips = np.inf, 0
+    closest_gap, skips, alarms = np.inf, 0, 0
     for _ in range(50):                  # 30 steps at a time: every phase of the search interval
-        st.advance(30)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            st.advance(30)
+        alarms += sum("Solver.contact_skip_speed" in str(w.message) for w in caught)
         seg, state, pts = st.sl_seg.to_numpy(), st.sl_state.to_numpy(), st.positions()
         skipped = np.where((seg >= 0) & (state < 0))[0]
         skips += len(skipped)
@@ -377,8 +383,10 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_sp
     elif skip_speed > 0.6:
         assert skips > 0.3 * 50 * len(seg) and closest_gap > 0.0           # many skipped, each open for sure
     else:
-        assert closest_gap < -1e-6                                          # pressed in, unseen
+        assert closest_gap < -1e-6                                          # pressed in, unseen by the step
+        assert alarms > 0                                                   # but seen where the skip ends
         return
+    assert alarms == 0
     st.energies()                        # evaluates the contacts at this state from the stored points
     seg, gap, state, pts = st.sl_seg.to_numpy(), st.sl_gap.to_numpy(), st.sl_state.to_numpy(), st.positions()
     # projected this step and inside its segment (beyond a rim the gap is the normal part of the distance
