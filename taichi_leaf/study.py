@@ -66,8 +66,9 @@ ROAD_MESH = {"element_length": 0.06, "through_thickness": 1, "across_width": 1}
 ROAD_FIBRE_DT = 5.0e-6
 # Bound (m/s) on the speed at which an open contact node of a road run closes on its segment
 # (Solver.contact_skip_speed; the default 5 m/s is for any model): the default spring's open nodes closed at
-# up to 0.037 m/s on class C roads (10 ms samples), 13x below. A node found pressed in after a skip makes
-# State.advance warn (the bound was too low); 0.5 instead of 5 m/s skips 50 of the 116 projections a step.
+# up to 0.071 m/s on class C roads (10 ms samples, three frictions), 7x below. A node found pressed in after a
+# skip makes State.advance warn (the bound was too low); 0.5 instead of 5 m/s skips 50 of the 116 projections
+# a step.
 ROAD_SKIP_SPEED = 0.5
 _MESH_FIELDS = {"element_length": "element_length", "through_thickness": "n_thickness", "across_width": "n_width"}
 ROAD_KEYS = {"class", "speed", "duration", "seed", "fade", "skip"}
