@@ -68,7 +68,7 @@ class Solver:
     contact_search_every: steps between contact bucket searches (LS-DYNA BSORT).
     contact_skip_speed: bound (m/s) on how fast an open contact node closes on its segment: a node open
         by d is not projected again for d / (contact_skip_speed x dt) - 2 steps, nor beyond the next search
-        (inf: every node every step).
+        (inf: every node every step). A node found pressed in where its skip ends makes State.advance warn.
     """
 
     dt: float = None
