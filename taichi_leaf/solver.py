@@ -657,15 +657,15 @@ class State:
         self.step += n_steps
         self.time += n_steps * self.dt
         alarms = self.alarms.to_numpy()
+        if alarms[0] >= 0 or alarms[1] > 0:
+            self.alarms.from_numpy(np.array([-1, 0]))       # read: cleared for the next advance
         if alarms[1] > 0:
-            self.alarms.from_numpy(np.array([alarms[0], 0]))
             warnings.warn(f"{alarms[1]} contact node(s) pressed into their segment after a skip within steps "
                           f"{self.step - n_steps}..{self.step} (t <= {self.time:.6g} s): they closed faster than "
                           f"Solver.contact_skip_speed = {self.solver.contact_skip_speed:g} m/s (open_state); raise it",
                           RuntimeWarning)
         bad = int(alarms[0])
         if bad >= 0:
-            self.alarms.from_numpy(np.array([-1, 0]))
             raise InstabilityError(
                 f"element {bad} inverted (det F <= 0) within steps {self.step - n_steps}..{self.step} "
                 f"(t <= {self.time:.6g} s): likely causes are a load or prescribed motion too violent for the "
