@@ -72,19 +72,23 @@ def step_profile(st, steps=2000, repeats=3):
         nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
         step=lambda n: st.advance(n))
     out = {}
+
+    def restore():
+        for k, a in saved.items():
+            st.arrays[k].from_numpy(a)
+
     for name, fn in probes.items():
+        restore()    # the warm-up too: the previous probe left the State 2000 steps on (nodes: in free flight)
         fn(2)                                            # compile outside the timing
         times = []
         for _ in range(repeats):
-            for k, a in saved.items():
-                st.arrays[k].from_numpy(a)
+            restore()
             t0 = time.perf_counter()
             fn(steps)
             ti.sync()
             times.append((time.perf_counter() - t0) / steps)
         out[name] = statistics.median(times)
-    for k, a in saved.items():
-        st.arrays[k].from_numpy(a)
+    restore()
     st.step -= repeats * steps + 2                       # advance() counted the profile's steps
     st.time -= (repeats * steps + 2) * st.dt
     step = out.pop("step")
