@@ -220,17 +220,21 @@ def newton_polar_step(R):
 def polar_rot(F, Ee):
     """Rotation of F = R U (Green-Lagrange strain Ee) by Newton's iteration, from R = F (I - E).
 
-    The start's stretch U (I - E), U = (I + 2E)^1/2, is I - 3/2 E^2 + O(E^3), so two steps leave an error of
+    The start's stretch U (I - E), U = (I + 2E)^1/2, is I - 3/2 E^2 + O(E^3): one step leaves an error of
+    ~|E|^4 (measured: <= 0.96 |E|^4 at 0.1 %), taken up to |E| = 1e-4 (Frobenius norm of E; 1e-16, below the
+    round-off: most elements of a leaf spring on the road, whose centroid strain is membrane only); two steps
     ~0.6 |E|^8 (1e-15 at 1.4 % strain; the three steps from F that this replaced left |E|^8 / 128). Above
-    1.4 % (Frobenius norm of E) a third step (error 1e-16 at 10 %, 6e-12 at 22 %), above 25 % the start is F
-    itself (I - E loses its positiveness at 100 %), three steps as before. A step's inverse costs a division:
-    the element's longest chain of dependent operations (one step fewer: 0.93x its time).
+    1.4 % a third step (error 1e-16 at 10 %, 6e-12 at 22 %), above 25 % the start is F itself (I - E loses
+    its positiveness at 100 %), three steps as before. A step's inverse costs a division: the element's
+    longest chain of dependent operations (each step taken off: ~0.92x its time).
     """
     e2 = (Ee * Ee).sum()
     R = F
     if e2 < 0.0625:
         R = F - F @ Ee
-    R = newton_polar_step(newton_polar_step(R))
+    R = newton_polar_step(R)
+    if e2 > 1e-8:
+        R = newton_polar_step(R)
     if e2 > 2e-4:
         R = newton_polar_step(R)
     return R
