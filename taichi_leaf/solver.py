@@ -156,7 +156,7 @@ class StatePack:
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1),
         sl_work=(ti.types.vector(2, ti.f64), 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
         # through-thickness fibres (node ids, -1 padded), their (beta_x, beta_y, beta_z, linked body + 1, 1 if
-        # free: State._free_fibres) and the free ones' M*^-1
+        # free: State._free_fibres, _mark_traced_fibres) and the free ones' M*^-1
         fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(5, ti.f64), 1),
         fib_inv=(ti.types.matrix(FMAX + 1, 3, ti.f64), 1),
         # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
@@ -288,6 +288,7 @@ class State:
                                   curve_ids=[int(spec["gravity_curve"]), int(spec["road_curve"])],
                                   grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
                                   grid_dims=[int(d) for d in cdata["grid_dims"]])
+        self._fib_free = data["fib_par"][:, 4].copy()     # before traces: _mark_traced_fibres
         self.pack = StatePack.make(self.arrays, **self._pack_scalars)
         self.trace_every, self.trace_max, self._trace_n, self.trace_layout = 0, 0, 0, (0, -1)
         self.resolve_penetration = resolve_penetration
@@ -409,6 +410,7 @@ class State:
         self.time, self.step, self.energy0 = float(scalars["time"]), int(scalars["step"]), scalars["energy0"]
         self.dt = float(scalars["dt"])
         self._started = True
+        self._mark_traced_fibres()      # fib_par's free flags follow this State's trace, not the checkpointed one
         trace = self.trace.to_numpy()
         if arrays.get("trace_window", np.empty(0)).shape == trace[-1].shape:
             trace[-1] = arrays["trace_window"]
@@ -529,9 +531,19 @@ class State:
         self.arrays["trace_el"] = self.trace_el = ti.ndarray(ti.i32, max(1, len(elements)))
         self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))
         self.trace_grp.from_numpy(grp)
+        self._mark_traced_fibres()
         self.pack = StatePack.make(self.arrays, **self._pack_scalars)
         self.trace_every, self.trace_max, self._trace_n = int(every), int(max_steps), 0
         self.trace_layout = (len(elements), groups)
+
+    def _mark_traced_fibres(self):
+        """The free flag of fib_par: free fibres (_free_fibres) with a node in a traced group take the general
+        update, which sums the groups (trace_group_sums), so that the free one needs no test of every node."""
+        fib, grp = self.fib.to_numpy(), self.trace_grp.to_numpy()
+        traced = ((fib >= 0) & (grp[np.where(fib >= 0, fib, 0)] >= 0)).any(axis=1)
+        par = self.fib_par.to_numpy()
+        par[:, 4] = np.where(traced, 0.0, self._fib_free)
+        self.fib_par.from_numpy(par)
 
     def trace_fields(self, rows):
         """Named columns of trace rows (``set_trace``): step, time_s, friction_J, bodies {name: (u, v)}, hot
@@ -1102,10 +1114,11 @@ def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f
 
 @ti.func
 def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
-    """fibre_update_general's update of a free, unloaded fibre, with its M*^-1 taken from fib_inv: per
-    component a = inv (r + c sum(inv r)), no divisions and no branches on the nodes' kinds. The fibre's work
-    goes into its first node's accumulators (only their sum is read): fewer stores, each of which makes the
-    compiler reload the arrays' addresses (it cannot rule out aliasing)."""
+    """fibre_update_general's update of a free, unloaded and untraced fibre (State._free_fibres,
+    State._mark_traced_fibres), with its M*^-1 taken from fib_inv: per component a = inv (r + c sum(inv r)),
+    no divisions and no branches on the nodes' kinds. The fibre's work goes into its first node's external
+    (and damping) accumulator, as only their sums are read: fewer stores, each of which makes the compiler
+    reload the arrays' addresses (it cannot rule out aliasing)."""
     ids, inv = st.fib[f], st.fib_inv[f]
     fg = st.gravity * curve_value(st, st.curve_ids[0], t)
     h = 0.5 * alpha * dt
@@ -1121,9 +1134,8 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
                 fx[a, c] = m[a] * fg[c]
                 r[a, c] = fx[a, c] - fi[c]
                 Vo[a, c] = vi[c]
-    trace_group_sums(st, fw, ids, r)
     Vn = ti.Matrix.zero(ti.f64, fw, 3)
-    w_ext, w_damp = 0.0, 0.0
+    w_ext = 0.0
     for c in ti.static(range(3)):
         s = 0.0
         for a in ti.static(range(fw)):      # padding slots: inv = r = 0
@@ -1131,8 +1143,11 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
         for a in ti.static(range(fw)):
             Vn[a, c] = c_v * Vo[a, c] + c_a * inv[a, c] * (r[a, c] + inv[FMAX, c] * s)
             w_ext += fx[a, c] * (Vo[a, c] + Vn[a, c])
-    w_ext *= 0.5 * dt
+    move_fibre_nodes(st, fw, ids, Vn, dt)
+    i0 = ids[0]
+    st.w_node[i0][0] = st.w_node[i0][0] + 0.5 * dt * w_ext
     if alpha > 0.0:    # the damping's dissipation alpha vbar^T M* vbar (padding: m = vbar = 0)
+        w_damp = 0.0
         n = 0
         for a in ti.static(range(fw)):
             if ids[a] >= 0:
@@ -1144,8 +1159,7 @@ def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template
                 qd += (m[a] + st.fib_par[f][c]) * vbar * vbar
                 qs += vbar
             w_damp += alpha * (qd - st.fib_par[f][c] / n * qs * qs) * dt
-    move_fibre_nodes(st, fw, ids, Vn, dt)
-    st.w_node[ids[0]] = st.w_node[ids[0]] + ti.Vector([w_ext, 0.0, w_damp])
+        st.w_node[i0][2] = st.w_node[i0][2] + w_damp
 
 
 @ti.func

@@ -216,6 +216,32 @@ def test_free_fibres_step_as_the_general_update_and_the_dense_mass_matrix():
     assert np.abs(v[nodes] - expect[nodes]).max() < 1e-12 * np.abs(v).max()
 
 
+def test_traced_free_fibres_take_the_general_update_and_sum_their_windows():
+    """A traced node group of free nodes (State.set_trace) sends its fibres to the general update, which sums
+    the groups' window means (the free one does not look): the tip of a falling cantilever, traced every step,
+    whose one-step windows hold the previous row's positions and reactions, to round-off: 1e-12 of the largest
+    position sum, and of E A for the forces (differences of terms of that size: the hourglass forces are
+    stiffness times differences of coordinates; observed 4e-8 N in y, 3e-16 E A). A trace without groups gives
+    the fibres back to the free update."""
+    m = strip(8, 1)
+    st = State(m, MAT, [L.Gravity(), L.Fixed("x0")], Solver(fibre_scaling_dt=3.0e-6))
+    fib = st.fib.to_numpy()
+    tip = np.isin(fib, m.node_sets["x1"]).any(axis=1)
+    free = st.fib_par.to_numpy()[:, 4] > 0
+    assert free[tip].all()
+    st.set_trace(1, 30, nodes=[m.node_sets["x1"]])
+    assert np.array_equal(st.fib_par.to_numpy()[:, 4] > 0, free & ~tip)
+    st.advance(30)
+    f = st.trace_fields(st.trace_rows())
+    assert np.all(f["window_steps"] == 1)
+    assert np.abs(f["reaction"][:, 0, 2]).min() > 1.0        # the tip's weight and more: a sum to miss
+    for now, mean, scale in (("position_sum", "position_sum_mean", np.abs(f["position_sum"]).max()),
+                             ("reaction", "reaction_mean", MAT.E * WID * THK)):
+        assert np.abs(f[mean][1:] - f[now][:-1]).max() <= 1e-12 * scale, now
+    st.set_trace(1, 30)
+    assert np.array_equal(st.fib_par.to_numpy()[:, 4] > 0, free)
+
+
 def test_unreachable_or_mode_moving_targets_are_refused_or_fitted():
     m = strip(8, 1)
     with pytest.raises(ValueError, match=r"fibre_scaling_dt=.*above what the in-plane mesh"):
