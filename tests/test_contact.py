@@ -390,8 +390,7 @@ def test_warm_started_projection_follows_the_closest_point_while_sliding(skip_sp
     st.energies()                        # evaluates the contacts at this state from the stored points
     seg, gap, state, pts = st.sl_seg.to_numpy(), st.sl_gap.to_numpy(), st.sl_state.to_numpy(), st.positions()
     # projected this step and inside its segment (beyond a rim the gap is the normal part of the distance
-    # only, and the rim fade w = (1 - (o / delta)^2)^2 falls by ~1e-2 there; inside, the point's in-plane
-    # error o keeps 1 - w near 1e-12)
+    # only, and the rim fade w = (1 - (o / delta)^2)^2 falls by ~1e-2 there; inside, w = 1)
     k = np.where((seg >= 0) & (state >= 0) & (st.sl_w.to_numpy() > 1.0 - 1e-6))[0]
     assert len(k) > (0.3 if skip_speed == math.inf else 0.1) * len(seg)
     exact = _closest_on_quads(pts, cd["seg_nodes"][seg[k]], pts[cd["sl_node"][k]])[np.arange(len(k)), np.arange(len(k))]
