@@ -168,6 +168,10 @@ def test_saved_preload_gives_the_same_stand_history(stand_preloaded, preset_loop
     path = stages.save_stage(stand_preloaded, tmp_path / "pre.stage.npz")
     back = stages.load_stage(path, spring=stand_preloaded.spring, friction=stand_preloaded.friction)
     assert back.report == stand_preloaded.report and back.plates == stand_preloaded.plates
+    # the load ends with an energy sample (continue_from), which writes the contact outputs (sl_fn, sl_gap,
+    # sl_n, sl_w) at the restored positions; the preload's last step wrote them at the positions before it,
+    # which match only where the relaxed spring has stopped to the last bit: the live State samples too
+    stand_preloaded.state.energies()
     for name in StatePack.members:         # every state array restored bit for bit
         if name not in _LOAD_ARRAYS | {"sums"}:
             np.testing.assert_array_equal(back.state.arrays[name].to_numpy(),
