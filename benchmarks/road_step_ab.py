@@ -3,6 +3,7 @@
 of revision A and revision B, alternated within each round, and their ratio B / A per round (medians).
 
     PYTHONPATH=. python benchmarks/road_step_ab.py REV_A REV_B [--state FILE] [--parts elements,step] [--rounds 7]
+        [--mesh file]     # the spring file's own mesh instead of the study's (its loaded spring: ~5 min to build)
 
 Why one process: on this shared 2-core VM a process runs at one speed from start to end, and that speed moves
 by up to 1.5x from one process to the next; alternating processes needs many rounds to tell 5 % apart, while two
@@ -85,11 +86,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rev_a")
     ap.add_argument("rev_b")
-    ap.add_argument("--state", default=str(Path(tempfile.gettempdir()) / "road_step_ab.pkl"))
+    ap.add_argument("--state", help="loaded spring pickle (default: road_step_ab_MESH.pkl in the temp folder)")
+    ap.add_argument("--mesh", choices=("study", "file"), default="study")
     ap.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated probes of {PARTS}")
     ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
     parts = args.parts.split(",")
+    state_file = args.state or str(Path(tempfile.gettempdir()) / f"road_step_ab_{args.mesh}.pkl")
     if not set(parts) <= set(PARTS) or args.rounds < 1:
         ap.error(f"--parts: choose from {PARTS}; --rounds >= 1")
     root = tempfile.mkdtemp(prefix="road_step_ab_")
@@ -100,16 +103,18 @@ def main():
     tl_a, tl_b = (importlib.import_module(n) for n in names.values())
     tl_a.init(arch="cpu")
     tl_b._initialised = tl_a._initialised        # one Taichi runtime for both
-    if not Path(args.state).exists():
+    if not Path(state_file).exists():
         study, spring = importlib.import_module("tl_b.study"), importlib.import_module("tl_b.spring")
         contact, lm, veh = (importlib.import_module(f"tl_b.{m}") for m in ("contact", "linear_model", "vehicle"))
-        loaded = study.static_vehicle(study.remesh(spring.load_spring(MESHES / "default_7leaf.toml"), study.ROAD_MESH),
-                                      contact.friction_preset("dry_clean"), lm.Vehicle(),
+        leaves = spring.load_spring(MESHES / "default_7leaf.toml")
+        if args.mesh == "study":
+            leaves = study.remesh(leaves, study.ROAD_MESH)
+        loaded = study.static_vehicle(leaves, contact.friction_preset("dry_clean"), lm.Vehicle(),
                                       study.road_solver(fibre_scaling_dt="auto"))
-        with open(args.state, "wb") as fh:
+        with open(state_file, "wb") as fh:
             pickle.dump(veh.loaded_content(loaded), fh)
     import taichi as ti
-    states = {k: road_state(n, args.state) for k, n in names.items()}
+    states = {k: road_state(n, state_file) for k, n in names.items()}
     saved = {k: {a: arr.to_numpy() for a, arr in st.arrays.items()} for k, st in states.items()}
     runs = {k: probes(names[k], st) for k, st in states.items()}
     times = {(k, p): [] for k in names for p in parts}
