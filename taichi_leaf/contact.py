@@ -270,7 +270,7 @@ def search_slave(st: ti.template(), k):
     best, best_d, best_xi, best_eta = -1, st.grid_cell, 0.0, 0.0   # search radius: one grid cell
     cur = st.sl_seg[k]
     if cur >= 0:     # the segment of the last search first: its distance lets beyond_ball pass over the rest
-        # (0.65x the search's time; of segments at the same distance, a node on a shared edge keeps its own)
+        # (~0.6x the search's time; of segments at the same distance, a node on a shared edge keeps its own)
         xi, eta, p, t1, t2, N = project(st, cur, xs, 0.0, 0.0, 4)
         d = (xs - p).norm()
         if d < best_d:
