@@ -263,6 +263,18 @@ def beyond_ball(st: ti.template(), s, xs, d):
 
 
 @ti.func
+def nearer_segment(st: ti.template(), s, xs, best, best_d, best_xi, best_eta):
+    """(segment, distance, xi, eta) of the search's best so far, or of segment s where its closest point to
+    xs is nearer (projected from its centre; not at all where beyond_ball rules it out)."""
+    if not beyond_ball(st, s, xs, best_d):
+        xi, eta, p, t1, t2, N = project(st, s, xs, 0.0, 0.0, 4)
+        d = (xs - p).norm()
+        if d < best_d:
+            best, best_d, best_xi, best_eta = s, d, xi, eta
+    return best, best_d, best_xi, best_eta
+
+
+@ti.func
 def search_slave(st: ti.template(), k):
     """Nearest segment of slave k's target set within the search radius (or -1), by the grid."""
     xs = st.x[st.sl_node[k]]
@@ -271,10 +283,7 @@ def search_slave(st: ti.template(), k):
     cur = st.sl_seg[k]
     if cur >= 0:     # the segment of the last search first: its distance lets beyond_ball pass over the rest
         # (~0.6x the search's time; of segments at the same distance, a node on a shared edge keeps its own)
-        xi, eta, p, t1, t2, N = project(st, cur, xs, 0.0, 0.0, 4)
-        d = (xs - p).norm()
-        if d < best_d:
-            best, best_d, best_xi, best_eta = cur, d, xi, eta
+        best, best_d, best_xi, best_eta = nearer_segment(st, cur, xs, best, best_d, best_xi, best_eta)
     for nb in range(27):   # a run-time loop: unrolling it would make the kernel very slow to compile
         c = c0 + ti.Vector([nb % 3 - 1, (nb // 3) % 3 - 1, nb // 9 - 1])
         if (c >= 0).all() and (c < st.grid_dims).all():
@@ -282,11 +291,7 @@ def search_slave(st: ti.template(), k):
             for j in range(st.grid_start[cid], st.grid_start[cid + 1]):
                 s = st.grid_segs[j]
                 if st.seg_set[s] == st.sl_target[k] and s != cur:
-                    if not beyond_ball(st, s, xs, best_d):
-                        xi, eta, p, t1, t2, N = project(st, s, xs, 0.0, 0.0, 4)
-                        d = (xs - p).norm()
-                        if d < best_d:
-                            best, best_d, best_xi, best_eta = s, d, xi, eta
+                    best, best_d, best_xi, best_eta = nearer_segment(st, s, xs, best, best_d, best_xi, best_eta)
     # the stick force is kept when the node passes to a neighbouring segment (it is reset only when the
     # contact opens): nodes on shared edges switch segments between searches
     st.sl_seg[k] = best
