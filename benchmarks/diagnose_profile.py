@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import taichi_leaf
-from taichi_leaf import diagnose as dg
+from taichi_leaf.diagnosis import diagnose as dg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import diagnose_twins as tw  # noqa: E402  (the twins' run file)

@@ -1,4 +1,4 @@
-"""Twin experiments of the diagnosis (taichi_leaf.diagnose) on the small springs: a table of every twin
+"""Twin experiments of the diagnosis (taichi_leaf.diagnosis.diagnose) on the small springs: a table of every twin
 (hidden effects, answer, parameters with 95 % intervals, gap before / after, noise floor vs the true
 noise, forward runs, wall time), as README 'Diagnosis' shows it.
 
@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import taichi_leaf
-from taichi_leaf import diagnose as dg
+from taichi_leaf.diagnosis import diagnose as dg
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / "meshes" / "diagnose_small_run.toml"

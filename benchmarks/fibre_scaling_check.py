@@ -26,7 +26,7 @@ def loaded_modes(st, n_modes=16):
     pressed slave node to its segment's nodes (shape-weighted, normal and stick), held / linked dofs fixed."""
     import scipy.sparse as sp
 
-    from taichi_leaf import hex8, mass_scaling as ms
+    from taichi_leaf.fe import hex8, mass_scaling as ms
 
     x = st.positions()
     geo = hex8.element_geometry(st.mesh.points[st.mesh.hexes], st.material)
@@ -68,12 +68,12 @@ def main():
     args = ap.parse_args()
     taichi_leaf.init(arch="cpu")
     from taichi_leaf.bench import COMFORT_CHANGES
-    from taichi_leaf.contact import Friction, friction_preset
-    from taichi_leaf.linear_model import Vehicle
-    from taichi_leaf.road import Road
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
-    from taichi_leaf.vehicle import road_run
+    from taichi_leaf.fe.contact import Friction, friction_preset
+    from taichi_leaf.ride.linear_model import Vehicle
+    from taichi_leaf.ride.road import Road
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from taichi_leaf.ride.vehicle import road_run
 
     spring = remesh(load_spring("meshes/default_7leaf.toml"), ROAD_MESH)
     friction = Friction(0.0, name="none") if args.friction == "none" else friction_preset(args.friction)

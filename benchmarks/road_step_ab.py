@@ -31,6 +31,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 MESHES = REPO / "meshes"
 PARTS = ("elements", "contact", "search", "bodies", "nodes", "step")
+LAYER = dict(vehicle="ride", road="ride", study="ride", linear_model="ride", spring="leafspring", contact="fe",
+             profile="fe")
 
 
 class _Done(Exception):
@@ -50,9 +52,18 @@ def export(rev, name, root):
                      .replace("from taichi_leaf", f"from {name}"))
 
 
+def module(name, mod):
+    """Module ``mod`` of package ``name``: in its layer's subpackage (taichi_leaf.fe.solver), or at the top in
+    revisions before the layers (taichi_leaf.solver)."""
+    try:
+        return importlib.import_module(f"{name}.{LAYER[mod]}.{mod}")
+    except ModuleNotFoundError:
+        return importlib.import_module(f"{name}.{mod}")
+
+
 def road_state(name, state_file):
     """The road State of package ``name`` after 0.05 s of a class-B road from the loaded spring in state_file."""
-    veh, road = importlib.import_module(f"{name}.vehicle"), importlib.import_module(f"{name}.road")
+    veh, road = module(name, "vehicle"), module(name, "road")
     with open(state_file, "rb") as fh:
         loaded = veh.loaded_from(*pickle.load(fh), state_file)
     got = []
@@ -71,7 +82,7 @@ def road_state(name, state_file):
 
 def probes(name, st):
     import taichi as ti
-    P = importlib.import_module(f"{name}.profile")
+    P = module(name, "profile")
     every = st.solver.contact_search_every
     return dict(     # (kernel run for n steps, n)
         elements=(lambda n: P._elements(st.pack, st.scatter, n), 2000),
@@ -104,8 +115,8 @@ def main():
     tl_a.init(arch="cpu")
     tl_b._initialised = tl_a._initialised        # one Taichi runtime for both
     if not Path(state_file).exists():
-        study, spring = importlib.import_module("tl_b.study"), importlib.import_module("tl_b.spring")
-        contact, lm, veh = (importlib.import_module(f"tl_b.{m}") for m in ("contact", "linear_model", "vehicle"))
+        study, spring, contact, lm, veh = (module("tl_b", m) for m in ("study", "spring", "contact", "linear_model",
+                                                                         "vehicle"))
         leaves = spring.load_spring(MESHES / "default_7leaf.toml")
         if args.mesh == "study":
             leaves = study.remesh(leaves, study.ROAD_MESH)

@@ -1,5 +1,5 @@
 """Instructions per step of each part of the default spring's road step, counted by valgrind's callgrind: the
-parts of ``benchmarks/road_step_profile.py`` (same State, same probe kernels of ``taichi_leaf.profile``), each run
+parts of ``benchmarks/road_step_profile.py`` (same State, same probe kernels of ``taichi_leaf.fe.profile``), each run
 for N and 2N steps from the same state; the difference over N is one step, launch and Python costs cancelled.
 Deterministic, so it compares code changes on a machine whose speed varies by +-30 %; the counts weigh a
 division as a product (a division costs ~10x), so changes that remove divisions need a wall-time A/B as well.
@@ -71,13 +71,13 @@ def main():
         ap.error(f"--parts: choose from {PARTS}; --save-state needs --state, a count run --out")
     taichi_leaf.init(arch="cpu")
     import taichi as ti
-    from taichi_leaf import profile as P
-    from taichi_leaf.contact import friction_preset
-    from taichi_leaf.linear_model import Vehicle
-    from taichi_leaf.road import Road
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
-    from taichi_leaf.vehicle import loaded_content, loaded_from, road_run
+    from taichi_leaf.fe import profile as P
+    from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.ride.linear_model import Vehicle
+    from taichi_leaf.ride.road import Road
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from taichi_leaf.ride.vehicle import loaded_content, loaded_from, road_run
 
     if args.state and not args.save_state:
         with open(args.state, "rb") as fh:

@@ -1,5 +1,5 @@
 """Per-step profile of the default spring's road State: what one time step of the fused CPU loop spends on
-elements, contact forces, contact search, rigid bodies and nodes (``taichi_leaf.profile.step_profile``), and
+elements, contact forces, contact search, rigid bodies and nodes (``taichi_leaf.fe.profile.step_profile``), and
 the whole step with the road run's trace rows and without them (rows every 1e8 steps).
 
     PYTHONPATH=. python benchmarks/road_step_profile.py [--friction dry_clean] [--repeats 7] [--mesh file]
@@ -30,13 +30,13 @@ def main():
                     help="the study's road mesh (default) or the spring file's own mesh")
     args = ap.parse_args()
     taichi_leaf.init(arch="cpu")
-    from taichi_leaf.contact import friction_preset
-    from taichi_leaf.linear_model import Vehicle
-    from taichi_leaf.profile import step_profile
-    from taichi_leaf.road import Road
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
-    from taichi_leaf.vehicle import road_run
+    from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.ride.linear_model import Vehicle
+    from taichi_leaf.fe.profile import step_profile
+    from taichi_leaf.ride.road import Road
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from taichi_leaf.ride.vehicle import road_run
 
     spring = load_spring(MESHES / "default_7leaf.toml")
     if args.mesh == "study":

@@ -17,7 +17,7 @@ from pathlib import Path
 import taichi_leaf
 from taichi_leaf.bench import stand_benchmark
 from taichi_leaf.files import dumps_json
-from taichi_leaf.study import ROAD_MESH
+from taichi_leaf.ride.study import ROAD_MESH
 
 SPRING = Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"
 

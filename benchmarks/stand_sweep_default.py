@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 import taichi_leaf
-from taichi_leaf.spring import load_spring
-from taichi_leaf.stand_sweep import AMPLITUDES, run_sweep
-from taichi_leaf.study import ROAD_MESH
+from taichi_leaf.leafspring.spring import load_spring
+from taichi_leaf.ride.stand_sweep import AMPLITUDES, run_sweep
+from taichi_leaf.ride.study import ROAD_MESH
 
 SPRING = Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"
 CASES = ([("rusty_dry", a) for a in AMPLITUDES] + [("none", 1e-4), ("none", 1e-2)]

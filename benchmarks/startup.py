@@ -1,4 +1,4 @@
-"""Start-up of one road-run process, with taichi_leaf.frontend_memo and without it (fresh processes, alternated):
+"""Start-up of one road-run process, with taichi_leaf.fe.frontend_memo and without it (fresh processes, alternated):
 the wall time from ``taichi_leaf.init`` to the first road sample (preload, static load and the first 10 ms of
 road of the default spring, study mesh, fibre-scaled, dry_clean, class B), and within it the time of Taichi's
 Python front end (``Kernel.materialize``: AST to IR) and of its compiles (``compile_kernel``: LLVM, or a
@@ -65,12 +65,12 @@ def child():
     kernel_impl.Kernel.materialize, kernel_impl.Kernel.launch_kernel = timed_materialize, named_launch
     impl.get_runtime().prog = Prog()
 
-    from taichi_leaf.contact import friction_preset
-    from taichi_leaf.linear_model import Vehicle
-    from taichi_leaf.road import Road
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
-    from taichi_leaf.vehicle import road_run
+    from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.ride.linear_model import Vehicle
+    from taichi_leaf.ride.road import Road
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from taichi_leaf.ride.vehicle import road_run
 
     spring = remesh(load_spring(ROOT / "meshes" / "default_7leaf.toml"), ROAD_MESH)
     loaded = static_vehicle(spring, friction_preset("dry_clean"), Vehicle(), road_solver(fibre_scaling_dt="auto"))

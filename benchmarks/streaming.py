@@ -20,9 +20,9 @@ from pathlib import Path
 
 import taichi_leaf
 from taichi_leaf import checkpoint, io
-from taichi_leaf.solver import State
-from taichi_leaf.study import load_road_run, static_vehicle
-from taichi_leaf.vehicle import road_run
+from taichi_leaf.fe.solver import State
+from taichi_leaf.ride.study import load_road_run, static_vehicle
+from taichi_leaf.ride.vehicle import road_run
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 RUN = MESHES / "stand_small_road_run.toml"          # its [road] duration replaced by --duration

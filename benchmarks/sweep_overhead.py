@@ -1,4 +1,4 @@
-"""Overhead of the sweep engine (taichi_leaf.sweep) over running the same cases by hand.
+"""Overhead of the sweep engine (taichi_leaf.ride.sweep) over running the same cases by hand.
 
 N cases of a fixed CPU-bound Python loop (~1 s each), run (a) one after the other in this process and (b)
 through sweep.run on a started LocalCluster of one worker process (the same serial order of work, so the
@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from statistics import median
 
-from taichi_leaf import sweep
+from taichi_leaf.ride import sweep
 
 LOOP = 10_000_000      # ~1 s of CPU per case on this 2-core VM
 ROAD_CASE_S = 50.0     # wall s of one 2.5 s road case of the default spring at real-time factor 0.05

@@ -24,9 +24,10 @@ CONFIGS = (("fused", 1), ("parallel", 1), ("parallel", 2))
 def measure(loop, threads, n_elements, seconds=1.0, repeats=5):
     import taichi_leaf
     taichi_leaf.init("cpu", threads=threads)
-    from taichi_leaf import bench, loads
-    from taichi_leaf.config import Material, Solver
-    from taichi_leaf.solver import State
+    from taichi_leaf import bench
+    from taichi_leaf.fe import loads
+    from taichi_leaf.fe.config import Material, Solver
+    from taichi_leaf.fe.solver import State
 
     m = bench.block_for(n_elements)
     st = State(m, Material(), [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -100.0))], Solver(), loop=loop)

@@ -1,7 +1,7 @@
 """taichi-leaf: explicit hex8 finite elements in Taichi for multi-leaf springs with friction.
 
 The backend is chosen only at entry points: call :func:`init` once (the CLI and the test
-``conftest.py`` do) before building a :class:`taichi_leaf.solver.State`.
+``conftest.py`` do) before building a :class:`taichi_leaf.fe.solver.State`.
 """
 
 import os
@@ -63,8 +63,8 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     was no faster with them (66.5 against 54.1 us; README, "Compile time"). None takes the environment's
     TAICHI_LEAF_OPTIMIZE ('0' or '1', default '0'), so worker processes started by a sweep or a
     diagnosis inherit the choice. TAICHI_LEAF_FRONTEND_MEMO='0' leaves Taichi's Python front end without
-    taichi_leaf.frontend_memo (default '1': memoised, the same IR in less than half the time). On the CPU,
-    ndarray to_numpy / from_numpy copy host memory (taichi_leaf.host_copy) instead of compiling Taichi's
+    taichi_leaf.fe.frontend_memo (default '1': memoised, the same IR in less than half the time). On the CPU,
+    ndarray to_numpy / from_numpy copy host memory (taichi_leaf.fe.host_copy) instead of compiling Taichi's
     conversion kernels.
 
     Calling it again with the same settings is a no-op; other settings re-initialise Taichi
@@ -86,7 +86,7 @@ def init(arch="cpu", threads=None, debug=False, optimize=None):
     import taichi as ti
     from taichi.lang.misc import is_arch_supported
 
-    from . import frontend_memo, host_copy
+    from .fe import frontend_memo, host_copy
 
     backend = arch
     if arch != "cpu":

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from . import hex8, loads, mesh as meshmod
-from .config import Material, Solver
+from .fe import hex8, loads, mesh as meshmod
+from .fe.config import Material, Solver
 
 
 def block_for(n_elements):
@@ -42,7 +42,7 @@ def _median_rate(fn, n_elements, steps, repeats):
 
 
 def bench_size(n_elements, loops=("fused", "parallel"), repeats=5, target_s=0.5, numpy_repeats=3):
-    from .solver import State
+    from .fe.solver import State
 
     m = block_for(n_elements)
     ne = m.n_elements
@@ -82,7 +82,7 @@ def vtu_overhead(n_elements=1000, samples=60, repeats=5):
     """
     import tempfile
 
-    from .solver import DEFAULT_VTU_EVERY, State, run
+    from .fe.solver import DEFAULT_VTU_EVERY, State, run
 
     m = block_for(n_elements)
     bc = [loads.Fixed("x0"), loads.NodalForce("x1", (0.0, 0.0, -100.0))]
@@ -115,8 +115,8 @@ def _step_time(st, steps, repeats=3):
 def contact_scaling(face_counts=(1000, 10000, 100000), steps=20):
     """Contact time per step (search every Solver.contact_search_every steps + forces) for two stacked
     plates with n faces each on the interface: the same step with and without the contact pair."""
-    from .contact import ContactPair, Friction
-    from .solver import State
+    from .fe.contact import ContactPair, Friction
+    from .fe.solver import State
 
     rows = []
     for n in face_counts:
@@ -139,9 +139,9 @@ def contact_scaling(face_counts=(1000, 10000, 100000), steps=20):
 
 def spring_contact_share(spring_file, steps=200):
     """Share of a step spent in leaf contact for a spring definition (one-pass pairs between leaves)."""
-    from .contact import ContactPair, Friction
-    from .solver import State
-    from .spring import build_mesh, load_spring
+    from .fe.contact import ContactPair, Friction
+    from .fe.solver import State
+    from .leafspring.spring import build_mesh, load_spring
 
     spring = load_spring(spring_file)
     m = build_mesh(spring)
@@ -175,8 +175,8 @@ def _stand_preload(spring, solver, state):
     them, else computed (and saved there). Returns (Preloaded, reused)."""
     from pathlib import Path
 
-    from .contact import Friction
-    from .stages import StageMismatch, load_stage, preload, save_stage
+    from .fe.contact import Friction
+    from .leafspring.stages import StageMismatch, load_stage, preload, save_stage
 
     if state is not None and Path(state).exists():
         try:
@@ -201,11 +201,11 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
     divisions (keys of study.ROAD_MESH), default the spring file's."""
     from pathlib import Path
 
-    from .contact import friction_preset
-    from .solver import run
-    from .spring import load_spring
-    from .stages import _last_cycle, quasi_static_solver, stand_state
-    from .study import remesh
+    from .fe.contact import friction_preset
+    from .fe.solver import run
+    from .leafspring.spring import load_spring
+    from .leafspring.stages import _last_cycle, quasi_static_solver, stand_state
+    from .ride.study import remesh
 
     spring = load_spring(spring_file)
     spring = spring if mesh is None else remesh(spring, mesh)
@@ -265,12 +265,12 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scalin
     Preload and static load are not timed (kernels compile there). Each scaled run reports its step, added
     mass, real-time factor and the change of every comfort metric against the unscaled run; with ``profile``
     also the per-step profile of the road State (``profile.step_profile``) at the end of the run."""
-    from .contact import friction_preset
-    from .linear_model import Vehicle
-    from .road import Road
-    from .spring import load_spring
-    from .study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
-    from .vehicle import road_run
+    from .fe.contact import friction_preset
+    from .ride.linear_model import Vehicle
+    from .ride.road import Road
+    from .leafspring.spring import load_spring
+    from .ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from .ride.vehicle import road_run
 
     spring = remesh(load_spring(spring_file), ROAD_MESH if mesh is None else mesh)
     road = Road(road_class, SPEED, duration, seed)
@@ -295,7 +295,7 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scalin
                          element_cycles_per_s=rep["elements"] * rep["steps"] / rep["wall_s"],
                          comfort={k: rep["comfort"][k] for k in COMFORT_CHANGES}))
         if profile and grab["state"].loop == "fused":     # the profile follows the CPU's fused loop
-            from .profile import step_profile
+            from .fe.profile import step_profile
             rows[-1]["profile"] = step_profile(grab["state"])
     base = rows[0]
     for r in rows:

@@ -16,7 +16,7 @@ from .checkpoint import EVERY_S
 from .files import dumps_json, out_dir, out_file, read_toml, write_json
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
-SWEEPS = ("study", "uncertainty", "sensitivity")       # the commands that run a sweep (taichi_leaf.sweep)
+SWEEPS = ("study", "uncertainty", "sensitivity")       # the commands that run a sweep (taichi_leaf.ride.sweep)
 
 
 def _init(args):
@@ -29,9 +29,9 @@ def cmd_demo(args):
     """Cantilever demo: a steel strip L/t = 40 with a smoothly ramped tip load, VTU + energy CSV."""
     import numpy as np
 
-    from . import loads, mesh
-    from .config import Material, Solver
-    from .solver import State, relax, result_fields
+    from .fe import loads, mesh
+    from .fe.config import Material, Solver
+    from .fe.solver import State, relax, result_fields
     from .io import VTUSeries, write_csv
 
     out = out_dir(args.out, args.overwrite)
@@ -102,7 +102,7 @@ def _road_sweep(args, check=None):
 
 def cmd_study(args):
     """The paper's Table 5: 3 surface conditions x 3 road classes at 20 m/s, a sweep on a Dask cluster."""
-    from .study import study
+    from .ride.study import study
 
     frictions, classes, kw = _road_sweep(args)
     print(f"study: {args.spring}, {len(frictions)} x {len(classes)} x {args.seeds} seed(s) cases, {kw['duration']} s "
@@ -131,7 +131,7 @@ def cmd_study(args):
 
 def cmd_uncertainty(args):
     """Friction uncertainty to comfort: Table 2's scatter of mu_s, mu_k through the FE model to A(8) and T bands."""
-    from .uncertainty import uncertainty
+    from .ride.uncertainty import uncertainty
 
     surfaces, classes, kw = _road_sweep(args)
     print(f"uncertainty: {args.spring}, {len(surfaces)} surface(s) x {args.samples} Sobol points x {len(classes)} "
@@ -157,7 +157,7 @@ def _figure(module, name, folder):
 
 def cmd_sensitivity(args):
     """What carries the friction effect: one-at-a-time sensitivity of the rusty vs graphite A(8) and T differences."""
-    from .sensitivity import factors, sensitivity
+    from .ride.sensitivity import factors, sensitivity
 
     known = factors()
     names = args.factors.split(",")
@@ -173,9 +173,9 @@ def cmd_sensitivity(args):
 
 def _check_sensitivity(args, levels):
     """The factors and levels checked against the spring before the out folder is made."""
-    from .sensitivity import plan
-    from .spring import load_spring
-    from .study import ROAD_MESH, remesh
+    from .ride.sensitivity import plan
+    from .leafspring.spring import load_spring
+    from .ride.study import ROAD_MESH, remesh
 
     plan(levels, remesh(load_spring(args.spring), ROAD_MESH), ROAD_MESH)
 
@@ -199,10 +199,10 @@ def _stopped(report, out, simulated_s):
 
 def cmd_stand_sweep(args):
     """Amplitude sweep on the stand: dynamic stiffness, loss factor, loop area vs amplitude per friction."""
-    from .experiment import step_estimate
-    from .spring import load_spring
-    from .stand_sweep import friction_of, run_sweep
-    from .study import ROAD_MESH, remesh
+    from .leafspring.experiment import step_estimate
+    from .leafspring.spring import load_spring
+    from .ride.stand_sweep import friction_of, run_sweep
+    from .ride.study import ROAD_MESH, remesh
 
     frictions = args.frictions.split(",")
     for name in frictions:
@@ -237,9 +237,9 @@ def cmd_stand_sweep(args):
 
 def cmd_run(args):
     """Run a simulation described by a run file (stand test, or road run: preload, static load, road)."""
-    from . import budget
-    from .experiment import load_run, run_stand
-    from .study import load_road_run, run_road
+    from .ride import budget
+    from .leafspring.experiment import load_run, run_stand
+    from .ride.study import load_road_run, run_road
 
     if _run_kind(args.run_file) == "road":
         cfg = load_road_run(args.run_file)      # checked before any kernel runs
@@ -336,8 +336,8 @@ def _bench(args):
 
 
 def cmd_road(args):
-    from .budget import road_profile_estimate
-    from .road import Road, write_road_csv
+    from .ride.budget import road_profile_estimate
+    from .ride.road import Road, write_road_csv
 
     road = Road(road_class=args.road_class, speed=args.speed, duration=args.duration, seed=args.seed, fs=args.fs)
     road_profile_estimate(road, args.out)
@@ -349,7 +349,7 @@ def cmd_road(args):
 
 
 def cmd_comfort(args):
-    from .comfort import comfort_metrics, read_signals_csv
+    from .ride.comfort import comfort_metrics, read_signals_csv
 
     sig = read_signals_csv(args.signals)
     res = comfort_metrics(sig["time_s"], sig.get("acc_axle"), sig.get("acc_body"), sig.get("acc_seat"),
@@ -366,9 +366,9 @@ def cmd_comfort(args):
 def cmd_fatigue(args):
     """Fatigue life of a road run's hot spots (stress.csv): rainflow, mean-stress correction, S-N curve, Miner;
     on a study folder the table of every case's worst hot spot."""
-    from .fatigue import run_fatigue, study_fatigue
+    from .ride.fatigue import run_fatigue, study_fatigue
     from .files import write_json
-    from .spring import load_spring
+    from .leafspring.spring import load_spring
 
     curve = load_spring(args.spring).fatigue if args.spring else None
     if (Path(args.run_dir) / "cases").is_dir():
@@ -415,8 +415,8 @@ def _param(text):
 
 def cmd_synth(args):
     """Synthetic measurement (twin experiment): a run file's model with effects on, noise, sensor low-pass."""
-    from .diagnose import synthesize
-    from .effects import effect
+    from .diagnosis.diagnose import synthesize
+    from .diagnosis.effects import effect
 
     effects = {name: {} for name in args.effect}
     for key, value in args.param:       # NAME=V goes to the one effect with that parameter
@@ -453,7 +453,7 @@ def _stand_run(text):
 
 def cmd_diagnose(args):
     """Diagnose a measured folder (experiment.toml + data.csv): the missing effect, calibrated, held out."""
-    from .diagnose import diagnose, load_experiment
+    from .diagnosis.diagnose import diagnose, load_experiment
 
     exp = load_experiment(args.measured)          # checked before any kernel runs
     out_dir(args.out, args.overwrite, inputs=[args.measured])
@@ -473,7 +473,7 @@ def cmd_diagnose(args):
 
 def cmd_mesh(args):
     """Mesh a spring TOML to VTU and print its summary (leaves, elements, nodes, mass, beam-theory rates)."""
-    from .spring import build_mesh, load_spring, summary, write_vtu
+    from .leafspring.spring import build_mesh, load_spring, summary, write_vtu
 
     spring = load_spring(args.spring)
     m = build_mesh(spring)
@@ -513,7 +513,7 @@ def _number(kind=float, positive=True):
 
 
 def sweep_options(p):
-    """--jobs, --scheduler, --resume of the commands that run a sweep (taichi_leaf.sweep)."""
+    """--jobs, --scheduler, --resume of the commands that run a sweep (taichi_leaf.ride.sweep)."""
     p.add_argument("--jobs", type=_number(int), default=None,
                    help="local Dask worker processes, one thread each (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -565,8 +565,8 @@ def build_parser():
     p.add_argument("--load", type=float, default=-20.0, help="tip load in N (z)")
     p.set_defaults(func=cmd_demo)
 
-    p = command("run", cmd_run.__doc__, cmd_run.__doc__ + " Run file schemas: taichi_leaf/experiment.py (stand; "
-                "example meshes/stand_small_run.toml), taichi_leaf/study.py (road; meshes/road_default_run.toml).")
+    p = command("run", cmd_run.__doc__, cmd_run.__doc__ + " Run file schemas: taichi_leaf/leafspring/experiment.py (stand; "
+                "example meshes/stand_small_run.toml), taichi_leaf/ride/study.py (road; meshes/road_default_run.toml).")
     p.add_argument("run_file", help="run file (TOML)")
     p.add_argument("--out", default=None, help="output folder (default: [run] out of the file)")
     overwrite(p)
@@ -611,7 +611,7 @@ def build_parser():
     p = command("uncertainty", cmd_uncertainty.__doc__, cmd_uncertainty.__doc__ + " Per surface N Sobol points of "
                 "independent normal mu_s, mu_k (Table 2 means and sigmas), each a friction with its own preload, "
                 "static load and roads (one road seed for all); an order-P polynomial chaos fitted to them gives "
-                "mean, std and the 95 %% band (taichi_leaf/uncertainty.py). Writes uncertainty.csv / .md, "
+                "mean, std and the 95 %% band (taichi_leaf/ride/uncertainty.py). Writes uncertainty.csv / .md, "
                 "overlaps.csv, sweep.csv (the sampled mu), fig_uncertainty.png.")
     road_options(p, "uncertainty")
     p.add_argument("--samples", type=_number(int), default=6,
@@ -625,7 +625,7 @@ def build_parser():
     p = command("sensitivity", cmd_sensitivity.__doc__, cmd_sensitivity.__doc__ + " Each factor moves one modelling "
                 "choice to each of its levels, everything else as the study runs it; both surfaces on the same roads; "
                 "the effect of a level is its paired difference minus the baseline's, in percentage points, per road "
-                "and with several seeds its mean and 95 %% interval (taichi_leaf/sensitivity.py). Writes "
+                "and with several seeds its mean and 95 %% interval (taichi_leaf/ride/sensitivity.py). Writes "
                 "sensitivity.csv / .md, sweep.csv, fig_tornado.png.")
     road_options(p, "sensitivity")
     p.set_defaults(classes="A,C", frictions="rusty_dry,graphite_grease")
@@ -698,7 +698,7 @@ def build_parser():
     p = command("synth", cmd_synth.__doc__)
     p.add_argument("run_file", help="run file or experiment.toml (stand), or road run file: the model and the "
                    "excitation (road: the drive, README 'Road records')")
-    p.add_argument("--effect", action="append", default=[], help="effect switched on (taichi_leaf.effects; "
+    p.add_argument("--effect", action="append", default=[], help="effect switched on (taichi_leaf.diagnosis.effects; "
                    "repeat for several); default none")
     p.add_argument("--param", type=_param, action="append", default=[], help="NAME=VALUE of the effect")
     p.add_argument("--noise", type=_number(positive=False), default=0.0,
@@ -767,7 +767,7 @@ def _main(argv):
         args = build_parser().parse_args(argv)
     except SystemExit as e:        # --help (0) or a usage error (2): returned like every other outcome
         return e.code
-    from .solver import InstabilityError
+    from .fe.solver import InstabilityError
     interrupt.raise_on_sigterm()
     try:
         return args.func(args)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from taichi_leaf import hex8
+from taichi_leaf.fe import hex8
 
 
 def elasticity(material):

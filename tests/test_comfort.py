@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import comfort
+from taichi_leaf.ride import comfort
 from taichi_leaf.io import write_csv
 
 WK_TABLE = "iso2631_wk_table3.csv"

@@ -6,11 +6,11 @@ import warnings
 import numpy as np
 import pytest
 
-from taichi_leaf import contact, loads, mesh as meshmod
-from taichi_leaf.config import Material, Solver
-from taichi_leaf.contact import ContactPair, Friction, friction_coefficient, friction_presets
-from taichi_leaf.solver import State, relax, run
-from taichi_leaf.stages import stand_motion
+from taichi_leaf.fe import contact, loads, mesh as meshmod
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.fe.contact import ContactPair, Friction, friction_coefficient, friction_presets
+from taichi_leaf.fe.solver import State, relax, run
+from taichi_leaf.leafspring.stages import stand_motion
 
 MAT = Material()
 N = 100.0                      # normal load on the block, N

@@ -1,4 +1,4 @@
-"""Diagnosis workflow (taichi_leaf.diagnose): twin experiments with a hidden effect, a negative control, a
+"""Diagnosis workflow (taichi_leaf.diagnosis.diagnose): twin experiments with a hidden effect, a negative control, a
 decoy, the measured-data format and its bad input.
 
 The data come from meshes/diagnose_small_run.toml (the 20-hex8 two-leaf spring, 2 cycles at 40 Hz, the
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import diagnose as dg
+from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.cli import main
 from taichi_leaf.io import write_csv
 

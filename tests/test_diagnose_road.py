@@ -1,4 +1,4 @@
-"""Diagnosis of road records (taichi_leaf.diagnose): the measured road as the forward model's input, the
+"""Diagnosis of road records (taichi_leaf.diagnosis.diagnose): the measured road as the forward model's input, the
 road twins (a hidden friction change, a hidden tyre stiffness, a negative control), the noise floors and
 the bad input of road records.
 
@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import comfort
-from taichi_leaf import diagnose as dg
+from taichi_leaf.ride import comfort
+from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.cli import main
 from taichi_leaf.io import write_csv
-from taichi_leaf.road import MeasuredRoad
+from taichi_leaf.ride.road import MeasuredRoad
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 RUN = MESHES / "road_small_run.toml"

@@ -1,4 +1,4 @@
-"""Diagnosis of experiments of several records (taichi_leaf.diagnose): two effects at once (forward
+"""Diagnosis of experiments of several records (taichi_leaf.diagnosis.diagnose): two effects at once (forward
 selection, joint calibration), the noise floor from repeated records, the estimators on exact data, and
 the bad input of experiments. The static/kinetic friction twins (two amplitudes: ~6 minutes on this shared
 CPU) are in benchmarks/diagnose_twins.py, beyond this file's time budget.
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import diagnose as dg
+from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.cli import main
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
@@ -312,8 +312,8 @@ class _StubProblem:
 
 
 def _stub_experiment():
-    from taichi_leaf import effects as fx
-    from taichi_leaf.contact import Friction
+    from taichi_leaf.diagnosis import effects as fx
+    from taichi_leaf.fe.contact import Friction
 
     bounds = {"interleaf_friction": {"mu": (0.0, 1.0)},
               "static_kinetic_friction": {"mu_s": (0.0, 1.0), "mu_k": (0.0, 1.0), "gamma": (0.0, 200.0)},
@@ -421,8 +421,8 @@ class _ScatterProblem:
     seeded by the parameters' bits, as stick-slip's runs part whatever the parameters' difference."""
 
     def __init__(self, sigma, n=4000):
-        from taichi_leaf import effects as fx
-        from taichi_leaf.contact import Friction
+        from taichi_leaf.diagnosis import effects as fx
+        from taichi_leaf.fe.contact import Friction
 
         self.exp = type("E", (), {"base": fx.Variant(Friction(0.2, 0.2, 0.0))})()
         self.sigma, self.t, self.asked = sigma, np.linspace(0.0, 1.0, n), []
@@ -436,7 +436,7 @@ class _ScatterProblem:
 
 
 def _scatter_fit(prob, values, lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 200.0)):
-    from taichi_leaf import effects as fx
+    from taichi_leaf.diagnosis import effects as fx
 
     keys = [("static_kinetic_friction", p) for p in fx.effect("static_kinetic_friction").params]
     v = {"static_kinetic_friction": dict(zip(("mu_s", "mu_k", "gamma"), values))}
@@ -546,7 +546,7 @@ def test_a_chaotic_model_is_profiled_on_the_mean_of_an_ensemble_of_runs():
     error, tolerance 15 %); the fit keeps the single runs' scatter (sqrt(2) sigma, 10 %), the mean's against a
     record sqrt((1 + 1/4) / 2) of it and two means' parting, the rerun, 1/2 of it. A smooth model is never
     averaged (the valley test above)."""
-    from taichi_leaf import effects as fx
+    from taichi_leaf.diagnosis import effects as fx
 
     sigma = 0.002
     prob = _ChaoticValley(sigma)

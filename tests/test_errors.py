@@ -34,7 +34,7 @@ def test_help_shows_defaults_choices_and_schemas(capsys):
     assert main(["road", "-h"]) == 0 and main(["run", "-h"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "{A,B,C,D,E,F,G,H}" in text and "(default: B)" in text and "(default: 1000.0)" in text
-    assert "schemas: taichi_leaf/experiment.py" in text
+    assert "schemas: taichi_leaf/leafspring/experiment.py" in text
 
 
 def run_file(tmp_path, text):

@@ -1,4 +1,4 @@
-"""Fatigue (taichi_leaf.fatigue): rainflow against ASTM E1049, Miner damage against closed forms, life scaling,
+"""Fatigue (taichi_leaf.ride.fatigue): rainflow against ASTM E1049, Miner damage against closed forms, life scaling,
 the S-N curve of spring files and the errors of ``taichi-leaf fatigue``. No kernels: fast."""
 
 import dataclasses
@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import cli, fatigue
+from taichi_leaf import cli
+
+from taichi_leaf.ride import fatigue
 from taichi_leaf.io import write_csv
-from taichi_leaf.spring import SNCurve, load_spring
+from taichi_leaf.leafspring.spring import SNCurve, load_spring
 
 SMALL = Path(__file__).parents[1] / "meshes" / "small_2leaf.toml"
 CURVE = SNCurve()                                   # the default: 51CrV4, Basquin sigma_f' 2005.68 MPa, b = -0.082

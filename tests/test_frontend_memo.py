@@ -6,11 +6,11 @@ import taichi as ti
 from taichi.lang import kernel_impl
 from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
 
-from taichi_leaf import frontend_memo
+from taichi_leaf.fe import frontend_memo
 
 
 def test_the_memoised_front_end_gives_taichis_own_debug_info_sources_and_errors(monkeypatch):
-    """taichi_leaf.frontend_memo: for every AST node of a kernel that inlines a ti.func three times (a static
+    """taichi_leaf.fe.frontend_memo: for every AST node of a kernel that inlines a ti.func three times (a static
     loop; the func has multi-line blocks) the memo returns the very string Taichi's own get_pos_info builds
     (compared call by call), the inlined copies are served from it, the kernel computes what it should, and a
     faulty kernel's error names its file, line and the caret as before. The source memo returns what inspect

@@ -5,9 +5,9 @@ import pytest
 import taichi as ti
 
 from im_element import im_stiffness
-from taichi_leaf import hex8, loads, mesh as meshmod
-from taichi_leaf.config import Material
-from taichi_leaf.solver import State
+from taichi_leaf.fe import hex8, loads, mesh as meshmod
+from taichi_leaf.fe.config import Material
+from taichi_leaf.fe.solver import State
 
 MAT = Material()
 

@@ -1,10 +1,10 @@
-"""taichi_leaf.host_copy: ndarray to_numpy / from_numpy by host copies on the CPU give Taichi's own results."""
+"""taichi_leaf.fe.host_copy: ndarray to_numpy / from_numpy by host copies on the CPU give Taichi's own results."""
 
 import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_leaf import host_copy
+from taichi_leaf.fe import host_copy
 from taichi.lang._ndarray import Ndarray
 
 KINDS = [  # (element type, shape): every kind the State holds, and 2-D ones

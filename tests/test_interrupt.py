@@ -17,12 +17,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from taichi_leaf import io, stages
+from taichi_leaf import io
+
+from taichi_leaf.leafspring import stages
 from taichi_leaf.checkpoint import Checkpoints
 from taichi_leaf.cli import main
-from taichi_leaf.linear_model import Vehicle
-from taichi_leaf.solver import run
-from taichi_leaf.vehicle import SignalRecord
+from taichi_leaf.ride.linear_model import Vehicle
+from taichi_leaf.fe.solver import run
+from taichi_leaf.ride.vehicle import SignalRecord
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 # stand_small at 50 Hz, one cycle after the ramp: 40,000 steps, 300 record rows
@@ -122,7 +124,7 @@ def test_unstable_stand_run_keeps_its_records_and_says_why(reference, capsys):
 
 
 def test_interrupted_preload_reports_its_stage(reference, monkeypatch):
-    from taichi_leaf import experiment
+    from taichi_leaf.leafspring import experiment
 
     def stop(cfg):
         raise KeyboardInterrupt
@@ -221,9 +223,9 @@ def test_road_estimate_brackets_a_measured_fibre_step(tmp_path):
     """A fibre scaling the State fits to the model (study's "auto") reaches at most its target step: the
     estimate's steps run from the target's (fewest) to the unscaled step's (most), their ratio the steps'
     (every stage of a road run takes a number of steps inversely proportional to dt)."""
-    from taichi_leaf.budget import _mesh_step, _preload_steps, road_estimate
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, remesh, road_solver
+    from taichi_leaf.ride.budget import _mesh_step, _preload_steps, road_estimate
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, remesh, road_solver
     spring = remesh(load_spring(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"), ROAD_MESH)
     solver = road_solver(None, "auto")
     _, dt, most, _ = _mesh_step(spring, solver)

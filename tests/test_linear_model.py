@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import comfort
-from taichi_leaf import linear_model as lm
-from taichi_leaf.road import Road
+from taichi_leaf.ride import comfort
+from taichi_leaf.ride import linear_model as lm
+from taichi_leaf.ride.road import Road
 
 TABLE3 = Path(__file__).resolve().parents[2] / "shared" / "reference" / "paper_table3_vehicle.csv"
 RATE = 212e3

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from taichi_leaf import loads as L
-from taichi_leaf import mass_scaling as ms
-from taichi_leaf import mesh, hex8
-from taichi_leaf.config import Material, Solver
-from taichi_leaf.solver import InstabilityError, State
+from taichi_leaf.fe import loads as L
+from taichi_leaf.fe import mass_scaling as ms
+from taichi_leaf.fe import mesh, hex8
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.fe.solver import InstabilityError, State
 
 MAT = Material()
 LEN, WID, THK = 0.8, 0.05, 0.012     # a half leaf: 50 mm elements, one through the thickness

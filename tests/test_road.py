@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from taichi_leaf import road
-from taichi_leaf.road import OMEGA_MAX, OMEGA_MIN, Road
+from taichi_leaf.ride import road
+from taichi_leaf.ride.road import OMEGA_MAX, OMEGA_MIN, Road
 
 
 def test_class_levels_and_n_domain_conversion():

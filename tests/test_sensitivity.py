@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import sensitivity as sens
+from taichi_leaf.ride import sensitivity as sens
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 SMALL = str(MESHES / "stand_small.toml")
@@ -19,9 +19,9 @@ ROAD = ["--classes", "A", "--duration", "1.0", "--fade", "0.05", "--skip", "0", 
 
 
 def test_baselines_are_the_study_defaults():
-    from taichi_leaf.contact import DEFAULT_GAMMA, friction_preset
-    from taichi_leaf.stages import preload
-    from taichi_leaf.study import ROAD_MESH
+    from taichi_leaf.fe.contact import DEFAULT_GAMMA, friction_preset
+    from taichi_leaf.leafspring.stages import preload
+    from taichi_leaf.ride.study import ROAD_MESH
 
     p = inspect.signature(preload).parameters
     f = sens.factors(ROAD_MESH["element_length"])
@@ -103,8 +103,8 @@ def test_effects_over_seeds_are_per_road_differences_with_t_intervals():
 def test_mesh_levels_are_the_study_the_file_and_a_wider_mesh():
     """`mesh` levels by name: file = the spring file's own [mesh] divisions, width3 = the study mesh with three
     elements across; the baseline (study) shares the baseline's runs; an unknown name is refused."""
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, remesh
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, remesh
 
     raw = load_spring(SMALL)
     f = sens.factors()["mesh"]
@@ -123,8 +123,8 @@ def test_mesh_levels_are_the_study_the_file_and_a_wider_mesh():
 
 def test_bad_levels_are_refused_naming_the_option(tmp_path, capsys):
     from taichi_leaf.cli import main
-    from taichi_leaf.spring import load_spring
-    from taichi_leaf.study import ROAD_MESH, remesh
+    from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.study import ROAD_MESH, remesh
 
     spring = remesh(load_spring(SMALL), ROAD_MESH)
     for levels, match in (({"stiffness": ["1"]}, r"--factors: unknown factor\(s\) stiffness"),
@@ -156,8 +156,8 @@ def test_cli_sensitivity_baseline_is_the_study(dask_client, tmp_path):
     and roads: the baseline's setups and case parameters are the study's, and its differences equal the study's
     paired ones exactly (same code path, same numbers: the serial cases are deterministic)."""
     from taichi_leaf.cli import main
-    from taichi_leaf.study import study
-    from taichi_leaf.study_stats import paired
+    from taichi_leaf.ride.study import study
+    from taichi_leaf.ride.study_stats import paired
 
     out = tmp_path / "sens"
     addr = ["--scheduler", dask_client.scheduler.address]

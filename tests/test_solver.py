@@ -5,9 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from taichi_leaf import io, loads, mesh as meshmod, solver
-from taichi_leaf.config import Material, Solver
-from taichi_leaf.solver import InstabilityError, State, assembly_parts, relax, run
+from taichi_leaf import io
+
+from taichi_leaf.fe import loads, mesh as meshmod, solver
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.fe.solver import InstabilityError, State, assembly_parts, relax, run
 
 MAT = Material()
 L, T, B = 0.4, 0.01, 0.01          # cantilever L/t = 40, steel

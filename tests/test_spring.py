@@ -7,8 +7,8 @@ import meshio
 import numpy as np
 import pytest
 
-from taichi_leaf import hex8, mesh as hexmesh
-from taichi_leaf import spring as sp
+from taichi_leaf.fe import hex8, mesh as hexmesh
+from taichi_leaf.leafspring import spring as sp
 from taichi_leaf.cli import main
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

@@ -1,4 +1,4 @@
-"""Preload, static rate and test stand (taichi_leaf.stages) on the small test springs.
+"""Preload, static rate and test stand (taichi_leaf.leafspring.stages) on the small test springs.
 
 Figures are printed with ``-s``. Preload and rate run on meshes/small_2leaf.toml; the stand cycles run
 on meshes/stand_small.toml (half the span / thickness: a quasi-static cycle costs ~4x fewer steps).
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from taichi_leaf import io as tio
-from taichi_leaf import stages
-from taichi_leaf.contact import Friction, friction_preset
-from taichi_leaf.experiment import load_run, preload_for
-from taichi_leaf.solver import _LOAD_ARRAYS, StatePack
-from taichi_leaf.spring import load_spring
+from taichi_leaf.leafspring import stages
+from taichi_leaf.fe.contact import Friction, friction_preset
+from taichi_leaf.leafspring.experiment import load_run, preload_for
+from taichi_leaf.fe.solver import _LOAD_ARRAYS, StatePack
+from taichi_leaf.leafspring.spring import load_spring
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 
@@ -253,7 +253,7 @@ def test_fibre_scaled_stand_keeps_the_loop_and_adds_no_inertia_unlike_added_mass
     """Issue 11 item 4: the quasi-static stages fibre-scaled (no added mass) against the unscaled model on
     the same stroke (dry_clean, +-1 mm about 2 mm at 20 Hz, the last of 2 cycles); conventional mass scaling
     to the same step beside them, to show what the inertial-force measure sees."""
-    from taichi_leaf.config import Solver
+    from taichi_leaf.fe.config import Solver
 
     ref = preset_loops["dry_clean"]
     spring = load_spring(MESHES / "stand_small.toml")

@@ -1,4 +1,4 @@
-"""Amplitude sweep on the stand (taichi_leaf.stand_sweep, ``taichi-leaf stand-sweep``; issue 12 item 2) on
+"""Amplitude sweep on the stand (taichi_leaf.ride.stand_sweep, ``taichi-leaf stand-sweep``; issue 12 item 2) on
 meshes/stand_small.toml: +-0.1 and +-1 mm about 2 mm at 20 Hz (first mode ~300 Hz: quasi-static), the last of
 2 cycles, frictionless and rusty_dry, and 0.1 s of class A road deflection. Figures printed with ``-s``."""
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import stand_sweep
+from taichi_leaf.ride import stand_sweep
 from taichi_leaf.cli import main
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

@@ -1,13 +1,13 @@
-"""Surface stresses (hex8.surface_stress, taichi_leaf.stress) against beam theory and exact membrane states."""
+"""Surface stresses (hex8.surface_stress, taichi_leaf.fe.stress) against beam theory and exact membrane states."""
 
 import json
 
 import numpy as np
 import pytest
 
-from taichi_leaf import loads, mesh as meshmod, stress
-from taichi_leaf.config import Material, Solver
-from taichi_leaf.solver import State, relax, result_fields
+from taichi_leaf.fe import loads, mesh as meshmod, stress
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.fe.solver import State, relax, result_fields
 
 MAT = Material()
 L, T, B = 0.4, 0.01, 0.01          # L/t = 40 strips of steel, as tests/test_solver.py
@@ -152,9 +152,11 @@ def small_road(tmp_path_factory):
 
     from test_vehicle import TEST_VEHICLE
 
-    from taichi_leaf import stages, vehicle
-    from taichi_leaf.road import Road
-    from taichi_leaf.spring import load_spring
+    from taichi_leaf.leafspring import stages
+
+    from taichi_leaf.ride import vehicle
+    from taichi_leaf.ride.road import Road
+    from taichi_leaf.leafspring.spring import load_spring
 
     spring = dataclasses.replace(load_spring(Path(__file__).parents[1] / "meshes" / "stand_small.toml"), n_thickness=1)
     loaded = vehicle.static_load(stages.preload(spring), TEST_VEHICLE)
@@ -211,7 +213,7 @@ def test_run_file_names_hot_spots_and_bad_ones_are_refused(tmp_path):
     """[stress] hot_spots of a road run file reach road_run; a non-list or a non-integer names the key."""
     from pathlib import Path
 
-    from taichi_leaf.study import load_road_run
+    from taichi_leaf.ride.study import load_road_run
 
     spring = (Path(__file__).parents[1] / "meshes" / "stand_small.toml").as_posix()
     run = tmp_path / "road.toml"

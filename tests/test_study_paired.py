@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf import study_stats as ss
+from taichi_leaf.ride import study_stats as ss
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 T975 = {1: 12.706204736174707, 2: 4.302652729749464, 3: 3.182446305284263}    # t(0.975, dof), tables
@@ -123,7 +123,7 @@ def test_one_seed_has_no_interval(tmp_path):
 
 def test_study_seeds_are_checked(tmp_path):
     from taichi_leaf.cli import main
-    from taichi_leaf.study import study
+    from taichi_leaf.ride.study import study
 
     assert main(["study", "--seeds", "0", "--out", str(tmp_path / "s")]) == 2
     with pytest.raises(ValueError, match="seeds"):

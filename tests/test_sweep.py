@@ -1,4 +1,4 @@
-"""The sweep engine (taichi_leaf.sweep, Dask distributed; issue 12 item 5): a LocalCluster sweep against the
+"""The sweep engine (taichi_leaf.ride.sweep, Dask distributed; issue 12 item 5): a LocalCluster sweep against the
 serial run of the same cases, an interrupted sweep resumed, the definition check and bad scheduler addresses.
 The real-spring case against its serial run: tests/test_uncertainty.py (one sweep serves both).
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import cloudpickle
 import pytest
 
-from taichi_leaf import sweep
+from taichi_leaf.ride import sweep
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the workers cannot import this test module

@@ -1,4 +1,4 @@
-"""Friction uncertainty to comfort (taichi_leaf.uncertainty; issue 12 item 4): the design's moments against
+"""Friction uncertainty to comfort (taichi_leaf.ride.uncertainty; issue 12 item 4): the design's moments against
 Table 2, a model linear in mu through the same propagation (design, sweep on the session's LocalCluster,
 chaos fit, band) against its analytic band, bad input, and `taichi-leaf uncertainty` on the small spring,
 its first case against a serial run of it (the sweep engine's real-spring check)."""
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from taichi_leaf import sweep
-from taichi_leaf import uncertainty as uq
-from taichi_leaf.contact import friction_presets
+from taichi_leaf.ride import sweep
+from taichi_leaf.ride import uncertainty as uq
+from taichi_leaf.fe.contact import friction_presets
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the workers cannot import this test module
@@ -119,8 +119,8 @@ SERIAL = """
 import json, sys
 import taichi_leaf
 taichi_leaf.init(arch="cpu", threads=1)
-from taichi_leaf import study, sweep, uncertainty as uq
-from taichi_leaf.contact import friction_preset
+from taichi_leaf.ride import study, sweep, uncertainty as uq
+from taichi_leaf.fe.contact import friction_preset
 spring, folder = sys.argv[1:]
 designs = {"rusty_dry": uq.design(friction_preset("rusty_dry"), 3)}
 sw = uq.uncertainty_sweep(spring, designs, ("A",), 1, 1.0, study.ROAD_MESH, 0.05, 0.0, (1e-5, None), "cpu")

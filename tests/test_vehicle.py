@@ -1,4 +1,4 @@
-"""Rigid bodies, spring-dampers and the road in the solver; stage 2 and the road run (taichi_leaf.vehicle).
+"""Rigid bodies, spring-dampers and the road in the solver; stage 2 and the road run (taichi_leaf.ride.vehicle).
 
 Figures are printed with ``-s``.
 """
@@ -11,14 +11,16 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from taichi_leaf import linear_model as lm
-from taichi_leaf import loads as L
-from taichi_leaf import mesh, stages, vehicle
-from taichi_leaf.comfort import weighted_rms
-from taichi_leaf.config import Material, Solver
-from taichi_leaf.road import Road
-from taichi_leaf.solver import State
-from taichi_leaf.spring import load_spring
+from taichi_leaf.ride import linear_model as lm
+from taichi_leaf.fe import loads as L
+from taichi_leaf.fe import mesh
+from taichi_leaf.leafspring import stages
+from taichi_leaf.ride import vehicle
+from taichi_leaf.ride.comfort import weighted_rms
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.ride.road import Road
+from taichi_leaf.fe.solver import State
+from taichi_leaf.leafspring.spring import load_spring
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 
@@ -182,7 +184,7 @@ def test_frictionless_fe_road_run_agrees_with_the_linear_model(road_result):
 def test_road_run_energy_balance_and_outputs(road_result):
     """The coupled run conserves energy: balance error below 0.5 % of the road's and gravity's work; the
     signals CSV reads back with the comfort reader and gives the report's A(8)."""
-    from taichi_leaf.comfort import comfort_metrics, read_signals_csv
+    from taichi_leaf.ride.comfort import comfort_metrics, read_signals_csv
 
     rep, out, _ = road_result
     e = np.genfromtxt(out / "energy.csv", delimiter=",", names=True)
@@ -267,8 +269,8 @@ def test_trace_rows_equal_the_states_sampled_from_python_in_both_loops(loaded):
     friction, its axle knocked (0.5 m/s), on a class C road: the same numbers to round-off (the friction
     work is summed in another order), and the running peak is the largest sampled surface von Mises (or the
     start). The same for the parallel loop (GPU, large meshes), whose trace is a kernel of its own."""
-    from taichi_leaf.contact import friction_preset
-    from taichi_leaf.stress import surface_stress, surface_von_mises
+    from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.fe.stress import surface_stress, surface_von_mises
     curve, _, _ = vehicle.road_curve(Road("C", 20.0, 1.0, seed=3), fade=0.0)
     pre = loaded.preloaded
     every, n, hot = 50, 400, np.array([0, 7, 11], np.int32)

@@ -28,7 +28,7 @@ DISPLAY = {
     "von_mises": ("von Mises", "MPa", 1e-6),
     "von_mises_nodal": ("von Mises (nodal)", "MPa", 1e-6),
     "contact_pressure": ("contact pressure", "MPa", 1e-6),
-    # surface stresses (taichi_leaf.stress): VTU steps of a run, and the peak map stress_peak/ of a road run
+    # surface stresses (taichi_leaf.fe.stress): VTU steps of a run, and the peak map stress_peak/ of a road run
     **{f: (label, "MPa", 1e-6) for f, label in (
         ("von_mises_max", "von Mises (surface)"), ("von_mises_top", "von Mises (top)"),
         ("von_mises_bottom", "von Mises (bottom)"), ("von_mises_surface_nodal", "von Mises (surface, nodal)"),

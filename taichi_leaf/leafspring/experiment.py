@@ -24,10 +24,10 @@ import signal
 from contextlib import contextmanager
 from pathlib import Path
 
-from . import interrupt
-from .checkpoint import EVERY_S, Checkpoints, Resume, fingerprint
-from .contact import Friction, friction_preset
-from .files import read_toml, write_json
+from .. import interrupt
+from ..checkpoint import EVERY_S, Checkpoints, Resume, fingerprint
+from ..fe.contact import Friction, friction_preset
+from ..files import read_toml, write_json
 from .spring import load_spring
 from .stages import SAMPLES_PER_CYCLE, SCALINGS
 
@@ -164,7 +164,7 @@ def reporting(path, report):
     """Write ``report`` to ``path`` (report.json) however the run ends: its status as the run set it (done
     or interrupted, with the signal), 'interrupted' in the report's stage on a KeyboardInterrupt before or
     after the run loop, 'unstable' with the error on an InstabilityError; errors are raised on."""
-    from .solver import InstabilityError
+    from ..fe.solver import InstabilityError
 
     try:
         yield

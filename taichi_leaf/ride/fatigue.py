@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import rainflow
 
-from .files import read_text
-from .io import read_csv
-from .spring import SNCurve, SpringError
+from ..files import read_text
+from ..io import read_csv
+from ..leafspring.spring import SNCurve, SpringError
 
 FACES = ("top", "bottom")
 _COLUMN = re.compile(r"e(\d+)_(top|bottom)_sxx_MPa$")

@@ -33,9 +33,9 @@ A road run file (``taichi-leaf run ROAD.toml``)::
     mass_scaling_dt = 2.5e-6         # s, instead: density raised where an element's stable step is below
                                      # (added mass reported; it also adds weight)
 
-The study runs every (friction, class, seed) case as a sweep (taichi_leaf.sweep, Dask): each friction's
+The study runs every (friction, class, seed) case as a sweep (taichi_leaf.ride.sweep, Dask): each friction's
 preload and static load are done once, a setup task that its roads, classes x seeds, start from (the same
-road seeds for every friction: common random numbers, taichi_leaf.study_stats).
+road seeds for every friction: common random numbers, taichi_leaf.ride.study_stats).
 """
 
 import dataclasses
@@ -46,13 +46,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import interrupt
-from .checkpoint import EVERY_S, Checkpoints, Resume, fingerprint
-from .files import write_json
+from .. import interrupt
+from ..checkpoint import EVERY_S, Checkpoints, Resume, fingerprint
+from ..files import write_json
 from .linear_model import Vehicle
 from .road import Road
 
-PAPER_TABLE5 = Path(__file__).with_name("data") / "paper_table5_results.csv"
+PAPER_TABLE5 = Path(__file__).parents[1] / "data" / "paper_table5_results.csv"
 FRICTIONS = ("dry_clean", "rusty_dry", "graphite_grease")
 CLASSES = ("A", "B", "C")
 SPEED = 20.0
@@ -89,7 +89,7 @@ MEASURED_ROAD_KEYS = {"speed", "fade", "skip"}     # a road record's [road]: its
 
 def load_road_run(path):
     """Read and check a road run file (module docstring); errors name the file and key."""
-    from .experiment import load_run
+    from ..leafspring.experiment import load_run
 
     path = Path(path)
     cfg = load_run(path, extra=ROAD_TABLES, kinds=("road",))
@@ -100,7 +100,7 @@ def road_settings(path, cfg, measured=False):
     """The road tables of a run file (``experiment.load_run``'s cfg of kind 'road'): cfg with road (a Road;
     ``measured``: None, the road being a record's road_m column and [road] only MEASURED_ROAD_KEYS), fade,
     skip, speed, vehicle, spring (remeshed), solver, hot_spots. Errors name the file and key."""
-    from .experiment import integer, number
+    from ..leafspring.experiment import integer, number
 
     tables = cfg["tables"]
     road = tables.get("road", {}) if measured else tables.get("road") or _fail(path, "missing table [road]")
@@ -149,7 +149,7 @@ def road_solver(mass_scaling_dt=None, fibre_scaling_dt=None):
     Contact search every 50 steps: leaves sliding at 1 m/s move 0.25 mm in 50 steps of 5 us, against
     60 mm segments (in between every slave re-projects onto its segment). Open contact nodes skip their
     projections as if they closed at up to ROAD_SKIP_SPEED (Solver.contact_skip_speed)."""
-    from .config import Solver
+    from ..fe.config import Solver
     auto = fibre_scaling_dt == "auto"
     return Solver(energy_every=200, mass_scaling_dt=mass_scaling_dt,
                   fibre_scaling_dt=ROAD_FIBRE_DT if auto else fibre_scaling_dt, fibre_scaling_fit=auto,
@@ -163,7 +163,7 @@ def _fail(path, msg):
 def static_vehicle(spring, friction, vehicle, solver, **contact):
     """Stages 1 and 2 of a road run: the preload (with ``solver``; ``contact``: damping_percent, penalty_scale
     of stages.preload, its defaults if not given; the later stages keep them), then the static vehicle load."""
-    from .stages import preload
+    from ..leafspring.stages import preload
     from .vehicle import static_load
 
     return static_load(preload(spring, friction=friction, solver=solver, **contact), vehicle)
@@ -173,7 +173,7 @@ def run_road(cfg, out=None, progress=True, on_sample=None, resume=False, checkpo
     """Preload, static load (with ``resume``: the checkpoint's), road: the three stages of one road run
     file; records streamed into the out folder, a checkpoint every ``checkpoint_every`` s of wall time,
     report.json however the run ends (``experiment.reporting``). Returns the report (without the signals)."""
-    from .experiment import reporting
+    from ..leafspring.experiment import reporting
     from .vehicle import loaded_content, loaded_from, road_run
 
     out = Path(out or cfg["out"])
@@ -205,9 +205,9 @@ PROGRESS_S = 0.05       # s of simulated road between a case's progress reports
 def _loaded(p):
     """Sweep setup of road cases: preload and static load of the spring with one friction, as
     ``vehicle.loaded_content`` (meta, arrays) that every road of that friction starts from. Optional keys (a
-    modelling variant, taichi_leaf.sensitivity): clearance (m, Spring.clearance), contact (static_vehicle)."""
-    from .contact import Friction
-    from .spring import load_spring
+    modelling variant, taichi_leaf.ride.sensitivity): clearance (m, Spring.clearance), contact (static_vehicle)."""
+    from ..fe.contact import Friction
+    from ..leafspring.spring import load_spring
     from .vehicle import loaded_content
 
     spring = remesh(load_spring(p["spring"]), p["mesh"])
@@ -281,7 +281,7 @@ def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, me
     scaling values and the size of the files and memory (budget.road_estimate: ``cases`` road runs from
     ``setups`` preloads, ``jobs`` at a time). Returns the skip (s)."""
     from .budget import road_estimate
-    from .spring import load_spring
+    from ..leafspring.spring import load_spring
 
     for c in classes:
         Road(c, SPEED, duration, seed)
@@ -297,7 +297,7 @@ def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, me
 def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=None, fade=0.5, skip=None,
           frictions=FRICTIONS, classes=CLASSES, mass_scaling_dt=None, fibre_scaling_dt="auto", progress=True,
           seeds=1, scheduler=None, resume=False, on_result=None):
-    """The paper's Table 5: every friction x road class at 20 m/s, as a sweep (taichi_leaf.sweep: a LocalCluster
+    """The paper's Table 5: every friction x road class at 20 m/s, as a sweep (taichi_leaf.ride.sweep: a LocalCluster
     of ``jobs`` processes, default one per core, or the Dask cluster at ``scheduler``; ``resume`` runs only the
     cases the out folder has no result of). Each friction's preload and static load are done once (a setup
     task its roads start from).
@@ -309,13 +309,13 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=N
     None = unscaled), or conventional mass scaling with ``mass_scaling_dt`` instead.
 
     Writes out/cases/<friction>_<class>/ (with several seeds <friction>_<class>_s<seed>/; signals.csv,
-    energy.csv, report.json), out/results/, sweep.json, sweep.csv (taichi_leaf.sweep), out/table5.csv and
+    energy.csv, report.json), out/results/, sweep.json, sweep.csv (taichi_leaf.ride.sweep), out/table5.csv and
     out/table5.md (ours beside the paper's, with differences), out/paired.csv and out/paired.md
-    (taichi_leaf.study_stats), out/fatigue_table.csv / .md (each case's worst hot spot, taichi_leaf.fatigue),
+    (taichi_leaf.ride.study_stats), out/fatigue_table.csv / .md (each case's worst hot spot, taichi_leaf.ride.fatigue),
     out/study.json and the figures (taichi_leaf.viz.study). Returns the list of result rows.
     """
     from . import sweep
-    from .contact import friction_preset
+    from ..fe.contact import friction_preset
 
     if not duration > 0:
         raise ValueError(f"duration={duration!r} s: must be > 0")
@@ -350,7 +350,7 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=N
 
 def write_tables(rows, out):
     """table5.csv / .md (per cell the mean over the seeds and its 95 % interval, beside the paper's Table 5) and
-    paired.csv / .md (paired friction differences): taichi_leaf.study_stats. Returns the Table 5 rows."""
+    paired.csv / .md (paired friction differences): taichi_leaf.ride.study_stats. Returns the Table 5 rows."""
     from .study_stats import write_tables as write
 
     return write(rows, Path(out), paper_table5())[0]

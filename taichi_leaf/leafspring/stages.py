@@ -29,11 +29,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import io as io_mod
-from . import loads as L
-from .config import Material, Solver
-from .contact import ContactPair, Friction
-from .solver import _LOAD_ARRAYS, DEFAULT_VTU_EVERY, State, StatePack, relax, run
+from .. import io as io_mod
+from ..fe import loads as L
+from ..fe.config import Material, Solver
+from ..fe.contact import ContactPair, Friction
+from ..fe.solver import _LOAD_ARRAYS, DEFAULT_VTU_EVERY, State, StatePack, relax, run
 from .spring import (Leaf, SNCurve, Spring, build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate,
                      spring_mass, surface_height)
 

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from . import mesh as hexmesh
-from .config import Material
-from .files import read_text, tomllib
+from ..fe import mesh as hexmesh
+from ..fe.config import Material
+from ..files import read_text, tomllib
 
 # Largest half-angle of a free leaf arc, length / (2 radius): far beyond any real spring, and it keeps
 # the arc-height -> radius relation one-to-one.

@@ -92,9 +92,9 @@ def _mesh_step(spring, solver):
     State: then the unscaled step and the target, bounds of the step it reaches."""
     from dataclasses import replace
 
-    from .hex8 import element_geometry
-    from .solver import plan_time_step
-    from .stages import spring_mesh
+    from ..fe.hex8 import element_geometry
+    from ..fe.solver import plan_time_step
+    from ..leafspring.stages import spring_mesh
 
     mesh = spring_mesh(spring)
     if solver.fibre_scaling_dt is not None and not solver.fibre_scaling_fit:
@@ -108,7 +108,7 @@ def _mesh_step(spring, solver):
 def _preload_steps(spring, dt):
     """Steps of a preload (and of a static load): its ramp of 3 first-mode periods and as long again to
     relax (stages.preload)."""
-    from .stages import first_mode_estimate
+    from ..leafspring.stages import first_mode_estimate
     return 2 * 3.0 / first_mode_estimate(spring) / dt
 
 
@@ -125,10 +125,10 @@ def _vtu_b(mesh):
 
 def stand_estimate(cfg, out):
     """``check`` of a stand run file (experiment.load_run's cfg): preload, ramp and cycles."""
-    from .config import Solver
-    from .loads import TABLE_POINTS
-    from .solver import DEFAULT_VTU_EVERY
-    from .stages import SAMPLES_PER_CYCLE
+    from ..fe.config import Solver
+    from ..fe.loads import TABLE_POINTS
+    from ..fe.solver import DEFAULT_VTU_EVERY
+    from ..leafspring.stages import SAMPLES_PER_CYCLE
 
     mesh, dt, _, dt_text = _mesh_step(cfg["spring"], Solver())
     cycles, f = cfg["cycles"], cfg["frequency"]
@@ -149,7 +149,7 @@ def road_estimate(cfg, out, duration=None, cases=1, jobs=1, key="[road] duration
     """``check`` of a road run file (study.load_road_run's cfg), or with ``cases`` / ``jobs`` of a study of
     that many such runs of ``duration`` s, ``jobs`` at a time, from ``setups`` preloads and static loads
     (one per friction of the sweep; default one per case)."""
-    from .loads import TABLE_POINTS
+    from ..fe.loads import TABLE_POINTS
     from .vehicle import ROAD_TABLE_HZ
 
     duration = cfg["road"].duration if duration is None else duration

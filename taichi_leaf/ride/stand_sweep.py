@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .contact import Friction, friction_preset
-from .spring import rate_stepped_stack
+from ..fe.contact import Friction, friction_preset
+from ..leafspring.spring import rate_stepped_stack
 
 AMPLITUDES = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
 FRICTIONS = ("none", "graphite_grease", "dry_clean", "rusty_dry")
@@ -78,7 +78,7 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
     out: a folder that ``write`` refreshes after every run (an interrupted sweep keeps what it did)."""
     from tqdm import tqdm
 
-    from .stages import stand_random, stand_test
+    from ..leafspring.stages import stand_random, stand_test
 
     spring = pre.spring
     cases = list(cases or [(f, a) for f in frictions for a in amplitudes])
@@ -118,7 +118,7 @@ def sweep(pre, amplitudes=AMPLITUDES, frictions=FRICTIONS, frequency=2.0, cycles
 
 def _summary(spring, rows, random_rows, frictions, settings):
     """sweep's result from its rows: references and break-loose amplitudes."""
-    from .stages import rate_tip_contact
+    from ..leafspring.stages import rate_tip_contact
 
     refs = dict(rate_stepped_stack_N_m=float(rate_stepped_stack(spring)),
                 rate_tip_contact_N_m=float(rate_tip_contact(spring)),
@@ -153,7 +153,7 @@ def _write_table(path, rows, columns):
 
 def write(result, out):
     """sweep.csv, random.csv (if any) and sweep.json (references, break-loose amplitudes, settings) in ``out``."""
-    from .files import write_json
+    from ..files import write_json
 
     out = Path(out)
     _write_table(out / "sweep.csv", result["rows"], COLUMNS)
@@ -166,7 +166,7 @@ def write(result, out):
 def run_sweep(spring, out, mesh=None, scaling="auto", progress=True, **kw):
     """The frictionless preload of ``spring`` (a Spring; ``mesh``: other divisions, keys of study.ROAD_MESH)
     with ``stages.quasi_static_solver(scaling)``, then ``sweep`` (keywords), written to ``out``."""
-    from .stages import preload, quasi_static_solver
+    from ..leafspring.stages import preload, quasi_static_solver
     from .study import remesh
 
     spring = spring if mesh is None else remesh(spring, mesh)

@@ -20,15 +20,15 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from . import loads as L
+from ..fe import loads as L
 from .comfort import comfort_metrics
-from .contact import Friction
-from .files import write_json
-from .io import nodal_average
+from ..fe.contact import Friction
+from ..files import write_json
+from ..io import nodal_average
 from .linear_model import GRAVITY, Vehicle
-from .solver import State, element_stress, relax, run
-from .stages import leaf_contacts, stage_content, stage_from
-from .stress import Recorder, surface_von_mises
+from ..fe.solver import State, element_stress, relax, run
+from ..leafspring.stages import leaf_contacts, stage_content, stage_from
+from ..fe.stress import Recorder, surface_von_mises
 
 SIGNAL_COLUMNS = ("time_s", "road_m", "z_axle", "z_body", "z_seat", "acc_axle", "acc_body", "acc_seat",
                   "spring_force_N", "friction_J")
@@ -203,7 +203,7 @@ class SignalRecord:
     BLOCK = 1024
 
     def __init__(self, loaded, curve, decimate, path=None, header=None, at=None):
-        from .io import CSVAppender
+        from ..io import CSVAppender
         self.loaded, self.curve, self.dec = loaded, curve, decimate
         self.margin = 10 + 1      # outputs: scipy's FIR decimate filters over +-10 of them, the difference 1 more
         self.rows, self.r0, self.emitted = [], 0, 0
@@ -254,7 +254,7 @@ class SignalRecord:
 
     def columns(self):
         """{column: array} of the whole record (read back from the CSV)."""
-        from .io import read_csv
+        from ..io import read_csv
         if self.csv:
             return read_csv(self.csv.path)
         rows = np.concatenate(self.blocks) if self.blocks else np.empty((0, len(SIGNAL_COLUMNS)))

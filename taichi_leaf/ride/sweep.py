@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from .files import write_atomic
+from ..files import write_atomic
 
 CONNECT_S = 10          # s to reach a scheduler before --scheduler is declared unreachable
 DEFINITION = "sweep.json"

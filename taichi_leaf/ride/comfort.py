@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import read_csv
+from ..io import read_csv
 
 # ISO 2631-1 Annex A: corner frequencies (Hz) and quality factors of Wk and Wd.
 WEIGHTINGS = {

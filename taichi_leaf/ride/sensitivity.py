@@ -112,7 +112,7 @@ DAMPING_PERCENT, PENALTY_SCALE = 10.0, 0.1
 
 def factors(base_element_length=0.06):
     """{name: Factor} in the order the sweep runs them (the meshes last: the costliest)."""
-    from .contact import DEFAULT_GAMMA
+    from ..fe.contact import DEFAULT_GAMMA
 
     return {f.name: f for f in (
         Factor("gamma", "--gamma", "s/m", DEFAULT_GAMMA, (0.0, 100.0), "friction decay of eq. (2), both surfaces"),
@@ -187,7 +187,7 @@ def sweep_of(spring_path, levels, classes, seeds, duration, mesh, fade, skip, sc
     """(the Sweep, {(factor, level): variant key}): every distinct variant x PAIR surface one setup and its
     class roads on every road of ``seeds`` (study.road_sweep, case keys <variant>__<surface>_<class>, with
     several seeds <variant>__<surface>_<class>_s<seed>)."""
-    from .contact import friction_preset
+    from ..fe.contact import friction_preset
     from .study import road_sweep
 
     known = factors(mesh["element_length"])
@@ -213,7 +213,7 @@ def sweep_of(spring_path, levels, classes, seeds, duration, mesh, fade, skip, sc
 
 def _setup_change(change, mesh, spring_path):
     """study._loaded keys of a variant: contact (penalty_scale, damping_percent), clearance, mesh."""
-    from .spring import load_spring
+    from ..leafspring.spring import load_spring
 
     out, contact = {}, {}
     for k, v in change.items():
@@ -384,8 +384,8 @@ def sensitivity(spring_path, out, levels, classes=("A", "C"), seed=1, duration=2
     import time
 
     from . import sweep
-    from .files import write_json
-    from .spring import load_spring
+    from ..files import write_json
+    from ..leafspring.spring import load_spring
     from .study import ROAD_MESH, check_roads, remesh
 
     mesh = ROAD_MESH if mesh is None else mesh

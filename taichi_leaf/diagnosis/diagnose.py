@@ -1,7 +1,7 @@
 """Diagnosis workflow: where the model and a measurement disagree, which missing effects explain it.
 
 Measured-data format. A *record* is a folder with ``experiment.toml`` and ``data.csv``; experiment.toml
-is a run file (``taichi_leaf.experiment``: [run] kind, spring, friction = the baseline model; [stand] the
+is a run file (``taichi_leaf.leafspring.experiment``: [run] kind, spring, friction = the baseline model; [stand] the
 excitation) with, besides::
 
     [run]
@@ -67,14 +67,14 @@ from scipy import signal, stats
 from scipy.optimize import lsq_linear
 from scipy.stats import qmc
 
-from . import comfort
+from ..ride import comfort
 from . import effects as fx
-from . import interrupt
-from .experiment import load_run, step_estimate
-from .files import read_toml, write_json
-from .io import read_csv, write_csv
-from .stages import SAMPLES_PER_CYCLE
-from .study import ROAD_TABLES, remesh, road_settings
+from .. import interrupt
+from ..leafspring.experiment import load_run, step_estimate
+from ..files import read_toml, write_json
+from ..io import read_csv, write_csv
+from ..leafspring.stages import SAMPLES_PER_CYCLE
+from ..ride.study import ROAD_TABLES, remesh, road_settings
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")
@@ -514,7 +514,7 @@ class StandModel:
         self._runs = {}
 
     def preloaded(self, clearance):
-        from .stages import preload, quasi_static_solver
+        from ..leafspring.stages import preload, quasi_static_solver
         c = round(float(clearance), 12)
         scaling = self.cfg["scaling"]       # the record's [run] scaling, as `taichi-leaf run` takes it
         key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(scaling), c)
@@ -533,7 +533,7 @@ class StandModel:
 
     def run(self, variant):
         """(time, deflection, force, velocity) of the FE stand run of ``variant``, cached."""
-        from .stages import stand_test
+        from ..leafspring.stages import stand_test
         key = self.run_key(variant)
         if key not in self._runs:
             pre = self.preloaded(variant.clearance)
@@ -584,7 +584,7 @@ class RoadModel:
     model does not share."""
 
     def __init__(self, rec, times, pool=None, road=None):
-        from .road import MeasuredRoad
+        from ..ride.road import MeasuredRoad
 
         self.rec, self.cfg, self.synthetic = rec, rec.cfg, road is not None
         self.pool = pool if pool is not None else Models()
@@ -600,7 +600,7 @@ class RoadModel:
         self._runs = {}
 
     def preloaded(self, clearance):
-        from .stages import preload
+        from ..leafspring.stages import preload
         c = round(float(clearance), 12)
         key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(self.cfg["solver"]), c)
         if key not in self.pool.preloads:
@@ -612,7 +612,7 @@ class RoadModel:
         return self.pool.preloads[key]
 
     def loaded(self, friction, clearance):
-        from .vehicle import static_load
+        from ..ride.vehicle import static_load
         f = friction if self.synthetic else self.cfg["friction"]
         key = (repr(self.cfg["spring"]), repr(self.cfg["friction"]), repr(self.cfg["solver"]),
                round(float(clearance), 12), repr(self.cfg["vehicle"]), f.mu_s, f.mu_k, f.gamma)
@@ -633,7 +633,7 @@ class RoadModel:
     def run(self, variant):
         """The road run's signals (vehicle.SIGNAL_COLUMNS at the record's rate, time from the road's start) of
         ``variant``, cached."""
-        from .vehicle import road_run
+        from ..ride.vehicle import road_run
         f = variant.friction
         key = self.run_key(variant)
         if key not in self._runs:
@@ -1810,7 +1810,7 @@ def write_report(report, out, comparison):
                                                            "skip" if road else "holdout = 1 on the held-out cycles"))
     figs = []
     try:
-        from .viz.diagnosis import figures
+        from ..viz.diagnosis import figures
         figs = figures(out)
     except ImportError as e:                      # matplotlib is an optional dependency ([viz])
         report["figures_skipped"] = str(e)

@@ -24,7 +24,7 @@ import taichi as ti
 
 from .mesh import HEX_FACES
 
-TABLE2 = Path(__file__).with_name("data") / "paper_table2_friction.csv"
+TABLE2 = Path(__file__).parents[1] / "data" / "paper_table2_friction.csv"
 
 
 def friction_coefficient(mu_s, mu_k, gamma, v_rel):

@@ -4,7 +4,7 @@ to A(8) and T per surface and road class (ride layer; chaospy, no Taichi here).
 Per surface the coefficients are independent normals N(mu_s, sigma_mu_s), N(mu_k, sigma_mu_k) of Table 2
 (the paper gives no correlation: independence is the assumption). Design: the first N points of the
 joint's Sobol sequence (chaospy, quasi-random; its first point is the mean). Every design point is a
-friction with its own preload, static load and roads (a sweep, taichi_leaf.sweep), all on the same road
+friction with its own preload, static load and roads (a sweep, taichi_leaf.ride.sweep), all on the same road
 seed (the band is the friction's alone; the road's spread is the study's --seeds). Per surface, class and
 metric a polynomial chaos expansion of ``order`` in (mu_s, mu_k) is fitted to the N results by least squares
 (point collocation, chaospy.fit_regression); it needs at least as many points as terms (``minimum_samples``).
@@ -229,8 +229,8 @@ def uncertainty(spring_path, out, samples, order=1, surfaces=("dry_clean", "rust
     import time
 
     from . import sweep
-    from .contact import friction_preset
-    from .files import write_json
+    from ..fe.contact import friction_preset
+    from ..files import write_json
     from .study import ROAD_MESH, check_roads, paper_table5
 
     mesh = ROAD_MESH if mesh is None else mesh

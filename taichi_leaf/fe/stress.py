@@ -62,7 +62,7 @@ def surface_stress(st):
 def face_average(st, faces, top, bottom):
     """Nodal average of top/bottom face values over the faces that hold each node (weighted by element
     volume): the continuous surface field where faces meet."""
-    from .io import nodal_average
+    from ..io import nodal_average
     vol = np.repeat(st.vol.to_numpy(), 2)
     return nodal_average(faces.reshape(-1, 4), st.n_nodes, np.column_stack([top, bottom]).ravel(), vol)
 
@@ -123,7 +123,7 @@ class Recorder:
         e<element>_<top|bottom>_<sxx|vm>_MPa) and the peak map stress_peak/ (a one-step VTU series: cell data
         von_mises_peak, von_mises_static (Pa), point data displacement and contact_pressure of the static
         state)."""
-        from .io import VTUSeries, nodal_average, write_csv
+        from ..io import VTUSeries, nodal_average, write_csv
         h = np.array(self.hist).reshape(len(self.hist), len(self.spots), len(HOT_COLUMNS)) / 1e6
         peak = self.state.stress_peak()
         for k, spot in enumerate(self.spots):

@@ -1,4 +1,4 @@
-"""Effect library of the diagnosis (``taichi_leaf.diagnose``): physical effects that can be switched on in
+"""Effect library of the diagnosis (``taichi_leaf.diagnosis.diagnose``): physical effects that can be switched on in
 the stand or road model, each with its parameters, their bounds and the record kinds it applies to.
 
 A forward run takes a ``Variant``: the interleaf friction law, the spring's leaf clearance, a linear
@@ -23,7 +23,7 @@ What a parameter change redoes in a road forward run (``diagnose.RoadModel``): t
 
 from dataclasses import dataclass, replace
 
-from .contact import Friction
+from ..fe.contact import Friction
 
 
 @dataclass(frozen=True)

@@ -699,7 +699,7 @@ ENERGY_COLUMNS = ("time_s", "step", "kinetic_J", "internal_J", "hourglass_J", "c
 
 def element_stress(st):
     """(Voigt stress (ne, 6): xx, yy, zz, yz, xz, xy in Pa, von Mises (ne,) in Pa) at the element centres."""
-    from .io import von_mises
+    from ..io import von_mises
     _, _, sigma = st.element_results()
     s6 = sigma[:, [0, 1, 2, 1, 0, 0], [0, 1, 2, 2, 2, 1]]
     return s6, von_mises(s6)
@@ -707,7 +707,7 @@ def element_stress(st):
 
 def result_fields(st):
     """Point and cell data of the current state for the VTU writer (names and units: README)."""
-    from .io import nodal_average
+    from ..io import nodal_average
     s6, vm = element_stress(st)
     point = dict(displacement=st.displacements(), velocity=st.velocities(),
                  von_mises_nodal=nodal_average(st.mesh.hexes, st.n_nodes, vm, st.vol.to_numpy()))
@@ -748,8 +748,8 @@ def run(st, duration, out_dir=None, vtu_every=None, progress=True, on_sample=Non
     """
     from tqdm import tqdm
 
-    from . import interrupt
-    from .io import CSVAppender, VTUSeries
+    from .. import interrupt
+    from ..io import CSVAppender, VTUSeries
 
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration={duration!r}: must be > 0 s")
