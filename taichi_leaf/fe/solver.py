@@ -341,19 +341,22 @@ class State:
 
     @staticmethod
     def _free_fibres(fib, par, node_mass, spec):
-        """fib, fib_par with its free flag, fib_inv: a fibre whose nodes are free in every component and carry
-        no nodal load (gravity aside) takes fibre_update_free, with M*_c^-1 r = inv (r + c_c sum(inv r))
-        (Sherman-Morrison of diag(m + beta_c) - beta_c / n 1 1^T: inv = 1 / (m + beta_c) in its rows, c_c =
-        beta_c / sum(m inv) in row FMAX), which spares the general update's per-node divisions and branches."""
+        """fib, fib_par with its free flag, fib_inv: every fibre's M*_c^-1 r = inv (r + c_c (sum(inv r) + s_c))
+        over its free nodes (Sherman-Morrison of diag(m + beta_c) - beta_c / n 1 1^T with the held, driven and
+        linked nodes' accelerations summing to s_c; fibre_solve): inv = 1 / (m + beta_c) in a free node's rows
+        (0 in the others'), c_c = beta_c / (sum_free m inv + n_not_free) in row FMAX, so that no update divides.
+        A fibre whose nodes are free in every component and carry no nodal load (gravity aside) is free: it
+        takes fibre_update_free, which also spares the general update's branches on the nodes' kinds."""
         real = fib >= 0
         ids = np.where(real, fib, 0)
         m = np.where(real, node_mass[ids], 0.0)
-        held_or_loaded = (spec["bc_kind"][ids] != 0) | (spec["load_scale"][ids] != 0)      # (fibres, FMAX, 3)
-        free = ~(real[:, :, None] & held_or_loaded).any(axis=(1, 2)) & (~real | (m > 0)).all(axis=1)
+        held = real[:, :, None] & (spec["bc_kind"][ids] != 0)                               # (fibres, FMAX, 3)
+        loaded = real[:, :, None] & (spec["load_scale"][ids] != 0)
+        free = ~(held | loaded).any(axis=(1, 2)) & (~real | (m > 0)).all(axis=1)
         inv = np.zeros(fib.shape + (3,))
-        f, a = np.nonzero(real & free[:, None])
-        inv[f, a] = 1.0 / (m[f, a, None] + par[f, :3])
-        den = (m[:, :, None] * inv).sum(axis=1)
+        solve = real[:, :, None] & ~held & (m[:, :, None] > 0)
+        inv[solve] = 1.0 / (m[:, :, None] + par[:, None, :3])[solve]
+        den = (m[:, :, None] * inv).sum(axis=1) + held.sum(axis=1)
         c = np.divide(par[:, :3], den, out=np.zeros_like(den), where=den > 0)
         return dict(fib=fib, fib_par=np.column_stack([par, free.astype(float)]),
                     fib_inv=np.concatenate([inv, c[:, None, :]], axis=1))
@@ -1026,26 +1029,17 @@ def prescribed_velocity(st: ti.template(), i, c, t, dt):
 
 
 @ti.func
-def fibre_solve(r, m, beta, free, n, s_c, fw: ti.template()):
-    """Accelerations of the free nodes of one fibre component: (m_k + beta) a_k - beta / n sum_all a = r_k,
-    given the sum s_c of the other nodes' accelerations (Sherman-Morrison of diag - rank one; the
-    denominator as in fibre_one_minus_qh). With beta = 0 this is a = r / m."""
-    q = beta / n
-    g, den = 0.0, 0.0
-    inv = ti.Vector.zero(ti.f64, fw)     # 1 / (m + beta): one division a node, not three (~10x a product each)
+def fibre_solve(r, inv, c, s_c, fw: ti.template()):
+    """Accelerations of the free nodes of a fibre's component c: (m_k + beta) a_k - beta / n sum_all a = r_k,
+    given the sum s_c of the other nodes' accelerations, from the fibre's M*^-1 (fib_inv, State._free_fibres:
+    inv = 1 / (m + beta) on the free nodes, 0 on the others): a = inv (r + c_c (sum(inv r) + s_c)). With
+    beta = 0 this is a = r / m."""
+    g = 0.0
     for a in ti.static(range(fw)):
-        if free[a]:
-            inv[a] = 1.0 / (m[a] + beta)
-            g += r[a] * inv[a]
-            den += m[a] * inv[a]
-        else:
-            den += 1.0
-    den -= fw - n        # padding slots are neither free nor nodes
-    s_f = (g + (1.0 - den / n) * s_c) / (den / n)     # the free nodes' sum of accelerations
+        g += inv[a, c] * r[a]
     acc = ti.Vector.zero(ti.f64, fw)
     for a in ti.static(range(fw)):
-        if free[a]:
-            acc[a] = (r[a] + q * (s_f + s_c)) * inv[a]
+        acc[a] = inv[a, c] * (r[a] + inv[FMAX, c] * (g + s_c))
     return acc
 
 
@@ -1185,7 +1179,7 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
             vi, ki = st.v[i], st.bc_kind[i]
             for c in ti.static(range(3)):
                 Vo[a, c], K[a, c] = vi[c], ki[c]
-    par = st.fib_par[f]
+    par, inv = st.fib_par[f], st.fib_inv[f]
     h = 0.5 * alpha * dt
     # step constants (hoisted out of the fibre loop by the compiler): products, not divisions, per node
     idt, c_v, c_a = 1.0 / dt, (1.0 - h) / (1.0 + h), dt / (1.0 + h)
@@ -1214,7 +1208,7 @@ def fibre_update_general(st: ti.template(), scatter: ti.template(), fw: ti.templ
                 else:
                     vn[a] = prescribed_velocity(st, i, c, t, dt)
                     s_c += (vn[a] - vo[a]) * idt
-        acc = fibre_solve(rc, m, beta, free, n, s_c, fw)
+        acc = fibre_solve(rc, inv, c, s_c, fw)
         s_all = 0.0
         for a in ti.static(range(fw)):
             if free[a]:
@@ -1249,7 +1243,7 @@ def fibre_kinetic(st: ti.template(), scatter: ti.template(), fw: ti.template(), 
     central-difference start; the other nodes' accelerations taken as 0); else return its kinetic energy
     1/2 v^T M* v with the full-step velocities v_n = v_{n-1/2} + dt/2 (a_n - alpha v) on free components."""
     ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, back)
-    par = st.fib_par[f]
+    par, inv = st.fib_par[f], st.fib_inv[f]
     ke = 0.0
     for c in ti.static(range(3)):
         beta = par[c]
@@ -1263,7 +1257,7 @@ def fibre_kinetic(st: ti.template(), scatter: ti.template(), fw: ti.template(), 
                 rc[a] = r[a, c]
                 if st.bc_kind[i][c] == 0:
                     free[a] = 1
-        acc = fibre_solve(rc, m, beta, free, n, 0.0, fw)
+        acc = fibre_solve(rc, inv, c, 0.0, fw)
         qd, qs = 0.0, 0.0
         for a in ti.static(range(fw)):
             i = ids[a]
@@ -1283,30 +1277,27 @@ def fibre_kinetic(st: ti.template(), scatter: ti.template(), fw: ti.template(), 
 @ti.func
 def fibre_body_force(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt):
     """(body, force) that fibre f's free and driven nodes add to the rigid body its linked nodes follow:
-    beta / n n_L (S_P + G) / (1 - qH) (Schur complement of the fibre's M*, G = sum_free r / (m + beta),
-    S_P the driven nodes' accelerations; the matching inertia is in rb_par, see State._fibres)."""
+    beta / n n_L (S_P + G) / (1 - qH) = n_L c (S_P + G) (Schur complement of the fibre's M*, G = sum_free r /
+    (m + beta), S_P the driven nodes' accelerations, c = beta / (n (1 - qH)) from fib_inv; the matching inertia
+    is in rb_par, see State._fibres)."""
     b = ti.cast(st.fib_par[f][3], ti.i32) - 1
     force = 0.0
     if b >= 0:
         ids, n, m, r, fx = fibre_forces(st, scatter, fw, f, t, False)
+        inv = st.fib_inv[f]
         for c in ti.static(range(3)):
             if c == ti.cast(st.rb_par[b][2], ti.i32):
-                beta = st.fib_par[f][c]
-                g, den, s_p, n_l = 0.0, 0.0, 0.0, 0
+                g, s_p, n_l = 0.0, 0.0, 0
                 for a in ti.static(range(fw)):
                     i = ids[a]
                     if i >= 0:
                         kind = st.bc_kind[i][c]
-                        if kind == 0:
-                            g += r[a, c] / (m[a] + beta)
-                            den += m[a] / (m[a] + beta)
-                        else:
-                            den += 1.0
-                            if kind == 3:
-                                n_l += 1
-                            else:
-                                s_p += (prescribed_velocity(st, i, c, t, dt) - st.v[i][c]) / dt
-                force = beta / n * n_l * (s_p + g) / (den / n)
+                        g += inv[a, c] * r[a, c]          # (inv = 0 on the held, driven and linked nodes)
+                        if kind == 3:
+                            n_l += 1
+                        elif kind != 0:
+                            s_p += (prescribed_velocity(st, i, c, t, dt) - st.v[i][c]) / dt
+                force = n_l * inv[FMAX, c] * (s_p + g)
     return b, force
 
 
