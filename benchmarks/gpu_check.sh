@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # GPU check for a lent device, one call of at most 10 min: the element and contact tests on the GPU in float64,
 # the element benchmark up to 1e6 elements on --arch gpu (goal: 1e9 element-cycles/s on an H100; its small sizes
-# give the wall time of one step of the parallel loop, which bounds a road run there), the contact benchmark and
-# the mass-scaling tests. The road benchmark is left out: its preloads alone take ~2e5 steps, one launch each
-# (README, GPU check). Each step has a time limit of its own, so a slow one leaves time for the rest; results go
-# to $OUT.
+# give the wall time of one step of the parallel loop, which bounds a road run there), the contact benchmark,
+# the mass-scaling tests and the fibre-scaled road step of the default spring (its loaded State from
+# .whl/road_loaded.npz, made by gpu_wheels.sh: the preloads alone would take ~2e5 steps, one launch each; README,
+# GPU check). Each step has a time limit of its own, so a slow one leaves time for the rest; results go to $OUT.
 #   here:   bash benchmarks/gpu_wheels.sh          (the device machine reaches no network)
 #   device: bash benchmarks/gpu_check.sh           (run with carry [".whl"], timeout_s 590)
 set -uo pipefail
@@ -27,6 +27,7 @@ step() {    # step SECONDS FILE COMMAND...: run with a limit, keep its output in
     tail -3 "$OUT/$file"
 }
 step 150 tests_gpu.txt env TAICHI_LEAF_ARCH=gpu python3 -m pytest -q -x tests/test_hex8.py tests/test_contact.py -k "not loop" -p no:cacheprovider
+step 200 road_step_gpu.json python3 benchmarks/road_step_profile.py --arch gpu --state .whl/road_loaded.npz --repeats 3
 step 150 bench_gpu.json $TL --arch gpu bench --sizes 1000 10000 100000 1000000 --repeats 3 --json
 step 90 bench_contact_gpu.json $TL --arch gpu bench --contact --sizes 1000 10000 100000 --json
 step 120 tests_mass_scaling_gpu.txt env TAICHI_LEAF_ARCH=gpu python3 -m pytest -q tests/test_mass_scaling.py -p no:cacheprovider

@@ -8,6 +8,7 @@ after a warm-up that keeps kernel compilation out of them.
 import math
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -172,21 +173,12 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
 
 def _stand_preload(spring, solver, state):
     """The frictionless preload of ``spring`` with ``solver``: from ``state`` (.npz) if it was saved with
-    them, else computed (and saved there). Returns (Preloaded, reused)."""
-    from pathlib import Path
-
+    them, else computed (and saved there). Returns (Preloaded, note: stages.saved_or_made)."""
     from .fe.contact import Friction
-    from .leafspring.stages import StageMismatch, load_stage, preload, save_stage
+    from .leafspring.stages import load_stage, preload, save_stage, saved_or_made
 
-    if state is not None and Path(state).exists():
-        try:
-            return load_stage(state, spring=spring, friction=Friction(0.0), solver=solver), True
-        except StageMismatch:
-            pass
-    pre = preload(spring, solver=solver)
-    if state is not None:
-        save_stage(pre, state)
-    return pre, False
+    return saved_or_made(state, lambda p: load_stage(p, spring=spring, friction=Friction(0.0), solver=solver),
+                         lambda: preload(spring, solver=solver), save_stage)
 
 
 def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, friction="dry_clean",
@@ -199,8 +191,6 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
     wall time per simulated second, real-time factor, preload wall time and, over a whole cycle, loop
     area, dynamic stiffness and inertial force with their change against the first run. mesh: other mesh
     divisions (keys of study.ROAD_MESH), default the spring file's."""
-    from pathlib import Path
-
     from .fe.contact import friction_preset
     from .fe.solver import run
     from .leafspring.spring import load_spring
@@ -213,7 +203,7 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
     for k, scaling in enumerate(scalings):
         path = None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{scaling}.npz")
         t0 = time.perf_counter()
-        pre, reused = _stand_preload(spring, quasi_static_solver(scaling), path)
+        pre, note = _stand_preload(spring, quasi_static_solver(scaling), path)
         preload_total = time.perf_counter() - t0          # with the State's set-up and the fibre planner
         st, duration, t_ramp, every, _, record = stand_state(pre, amplitude, frequency, 1, offset,
                                                              friction_preset(friction), keep_history=False)
@@ -235,7 +225,7 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
                          element_cycles_per_s=steps * st.n_elements / wall, cycle_simulated_s=duration,
                          cycle_wall_s_estimate=duration * wall / simulated, preload_wall_s=pre.report["wall_s"],
                          preload_total_s=preload_total,
-                         preload_steps=pre.report["steps"], preload_reused=reused,
+                         preload_steps=pre.report["steps"], preload_reused=note["reused"],
                          **{key: cycle.get(key) for key in ("loop_area_J", "friction_J_cycle", "dynamic_stiffness_N_m",
                                                             "loss_angle_deg", "force_amplitude_N",
                                                             "inertial_amplitude_N", "inertial_ratio")}))
@@ -257,30 +247,35 @@ COMFORT_CHANGES = ("A8_m_s2", "a_w_seat_m_s2", "T_percent", "rms_axle_m_s2", "rm
 
 
 def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scaling_dt=None, road_class="B",
-                   friction="dry_clean", mesh=None, seed=1, profile=False):
+                   friction="dry_clean", mesh=None, seed=1, profile=False, state=None):
     """Real-time factor (simulated s / wall s) of the coupled road run on ``spring_file`` with the study's
     mesh (study.ROAD_MESH unless ``mesh``), Table 3 vehicle, ``duration`` s of road at 20 m/s, run once
     unscaled and once per scaling on the same road: fibre mass scaling (``fibre_scaling_dt``, default the
     road runs' "auto", study.road_solver) and, if given, conventional mass scaling (``mass_scaling_dt``).
     Preload and static load are not timed (kernels compile there). Each scaled run reports its step, added
     mass, real-time factor and the change of every comfort metric against the unscaled run; with ``profile``
-    also the per-step profile of the road State (``profile.step_profile``) at the end of the run."""
+    also the per-step profile of the road State (``profile.step_profile``) at the end of the run. ``state``:
+    the loaded spring (preload and static load) of the unscaled run (.npz), reused if it matches and written
+    if not; the scaled runs' beside it (STATE.fibre.npz, STATE.mass.npz)."""
     from .fe.contact import friction_preset
     from .ride.linear_model import Vehicle
     from .ride.road import Road
     from .leafspring.spring import load_spring
-    from .ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
+    from .ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle_saved
     from .ride.vehicle import road_run
 
     spring = remesh(load_spring(spring_file), ROAD_MESH if mesh is None else mesh)
     road = Road(road_class, SPEED, duration, seed)
     skip = min(1.0, max(0.0, duration - 1.0) / 2)
+    if not duration >= 1.0:      # before the preloads: the metrics need 1 s of road
+        raise ValueError(f"--simulated-s {duration!r}: a road run needs at least 1 s of road for its metrics")
     fibre = fibre_scaling_dt or "auto"
     cases = [("none", road_solver())] + ([("fibre", road_solver(fibre_scaling_dt=fibre))] if fibre else []) \
         + ([("mass", road_solver(mass_scaling_dt=mass_scaling_dt))] if mass_scaling_dt else [])
     rows = []
-    for name, solver in cases:
-        loaded = static_vehicle(spring, friction_preset(friction), Vehicle(), solver)
+    for k, (name, solver) in enumerate(cases):
+        path = None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{name}.npz")
+        loaded, note = static_vehicle_saved(spring, friction_preset(friction), Vehicle(), solver, path)
         grab = {}
         rep = road_run(loaded, road, fade=min(0.5, skip / 2), t_skip=skip, progress=False,
                        on_sample=lambda st, e: grab.setdefault("state", st))
@@ -290,11 +285,12 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scalin
                          added_mass_percent=rep["added_mass_percent"],
                          fibre_inertia_kg=ts.fibre["inertia_kg"] if ts.fibre else 0.0,
                          fibre_max_mode_change=ts.fibre["max_mode_change"] if ts.fibre else 0.0,
-                         static_deflection_m=loaded.report["static_deflection_m"], steps=rep["steps"],
+                         static_deflection_m=loaded.report["static_deflection_m"], loaded_reused=note["reused"],
+                         steps=rep["steps"],
                          wall_s=rep["wall_s"], real_time_factor=rep["real_time_factor"],
                          element_cycles_per_s=rep["elements"] * rep["steps"] / rep["wall_s"],
                          comfort={k: rep["comfort"][k] for k in COMFORT_CHANGES}))
-        if profile and grab["state"].loop == "fused":     # the profile follows the CPU's fused loop
+        if profile:           # (on a GPU's parallel loop the whole step only)
             from .fe.profile import step_profile
             rows[-1]["profile"] = step_profile(grab["state"])
     base = rows[0]

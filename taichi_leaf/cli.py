@@ -297,11 +297,12 @@ def _bench(args):
     if args.road:
         from .bench import road_benchmark
         r = road_benchmark(args.spring, duration=args.simulated_s or 2.0, mass_scaling_dt=args.mass_scaling_dt,
-                           fibre_scaling_dt=args.fibre_scaling_dt, profile=args.profile)
+                           fibre_scaling_dt=args.fibre_scaling_dt, profile=args.profile, state=args.state)
         print(dumps_json(r) if args.json else "\n".join(
             f"road {r['spring']} ({r['elements']} hex8), {r['road']}, scaling {x['scaling']}: dt "
             f"{x['dt_s']:.3g} s, added mass {x['added_mass_kg']:.3g} kg ({x['added_mass_percent']:.0f} %), real-time "
-            f"factor {x['real_time_factor']:.4f} ({x['rtf_ratio_to_unscaled']:.2f} x unscaled), "
+            f"factor {x['real_time_factor']:.4f} ({x['rtf_ratio_to_unscaled']:.2f} x unscaled"
+            f"{'; loaded spring from the saved state' if x['loaded_reused'] else ''}), "
             f"{x['element_cycles_per_s'] / 1e6:.2f} M element-cycles/s; change: A(8) {x['A8_change_percent']:+.2f} %, "
             f"T {x['T_percent_change_percent']:+.2f} %, RMS axle / body / seat {x['rms_axle_m_s2_change_percent']:+.2f} / "
             f"{x['rms_body_m_s2_change_percent']:+.2f} / {x['rms_seat_m_s2_change_percent']:+.2f} %, VDV "
@@ -675,7 +676,9 @@ def build_parser():
     p.add_argument("--simulated-s", type=_number(), default=None,
                    help="time measured (--stand default: ramp and one cycle; --road default 2 s)")
     p.add_argument("--state", default=None, help="--stand: saved unscaled preload (.npz) to reuse, or to write if "
-                   "missing (the scaled one beside it: PRE.auto.npz)")
+                   "missing (the scaled one beside it: PRE.auto.npz); --road: the same for the unscaled run's loaded "
+                   "spring, preload and static vehicle load (the scaled ones beside it: LOADED.fibre.npz, "
+                   "LOADED.mass.npz)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=cmd_bench)
 

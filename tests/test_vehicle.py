@@ -325,3 +325,73 @@ def test_trace_is_refused_for_advances_longer_than_it_has_room_for(loaded):
     st.set_trace(5, 10)
     with pytest.raises(ValueError, match="up to 10 steps"):
         st.advance(11)
+
+
+def test_saved_loaded_spring_is_the_same_state_and_is_checked(loaded, tmp_path):
+    """``save_loaded`` / ``load_loaded``: the file holds the loaded spring's State as it was (a copy: every
+    array and scalar equal, bit for bit; that its road run is the same is the bench test below), and a file
+    made with another friction, vehicle, solver or spring is refused by name."""
+    from taichi_leaf.fe.contact import Friction
+
+    path = vehicle.save_loaded(loaded, tmp_path / "loaded.npz")
+    back = vehicle.load_loaded(path, spring=loaded.preloaded.spring, friction=loaded.friction,
+                               solver=loaded.preloaded.solver, vehicle=TEST_VEHICLE)
+    assert back.report == loaded.report and back.vehicle == TEST_VEHICLE
+    (s0, a0), (s1, a1) = loaded.state.checkpoint(), back.state.checkpoint()
+    assert s0 == s1 and a0.keys() == a1.keys() and all(np.array_equal(a0[k], a1[k]) for k in a0)
+    for kw, what in ((dict(friction=Friction(0.3)), "friction"),
+                     (dict(vehicle=dataclasses.replace(TEST_VEHICLE, body_mass=1.0)), "vehicle"),
+                     (dict(solver=Solver(energy_every=7)), "solver"),
+                     (dict(spring=load_spring(MESHES / "stand_small.toml")), "spring")):
+        with pytest.raises(stages.StageMismatch, match=rf"{path}.*{what}"):
+            vehicle.load_loaded(path, **kw)
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a file of save_loaded")
+    with pytest.raises(ValueError, match=rf"{bad}: not a saved loaded spring"):
+        vehicle.load_loaded(bad)
+
+
+def test_bench_road_cli_saves_then_reuses_the_loaded_springs(tmp_path, capsys):
+    """`taichi-leaf bench --road --state` wiring (no timing asserted): the first call writes the unscaled and
+    the fibre-scaled loaded spring, the second reuses both, gives the same metrics and (--profile) the road
+    State's per-step profile; too short a road is refused before any preload."""
+    import json
+
+    from taichi_leaf.cli import main
+
+    args = ["bench", "--road", "--spring", str(MESHES / "stand_small.toml"), "--simulated-s", "1",
+            "--state", str(tmp_path / "loaded.npz"), "--json"]
+    assert main(args) == 0
+    first = json.loads(capsys.readouterr().out)["runs"]
+    assert (tmp_path / "loaded.npz").exists() and (tmp_path / "loaded.fibre.npz").exists()
+    assert main(args + ["--profile"]) == 0
+    second = json.loads(capsys.readouterr().out)["runs"]
+    assert [r["scaling"] for r in second] == ["none", "fibre"]
+    for r in second:           # the per-step profile of the road State (fused loop: every part)
+        p = r["profile"]
+        assert set(p["parts"]) == {"elements", "contact", "search", "bodies", "nodes"} and p["step_s"] > 0
+        assert p["other_s"] == pytest.approx(p["step_s"] - sum(p["parts"].values()))
+    assert [r["loaded_reused"] for r in first + second] == [False, False, True, True]
+    for x, y in zip(first, second):
+        assert x["static_deflection_m"] == y["static_deflection_m"]
+        assert all(abs(x["comfort"][k] - y["comfort"][k]) <= 1e-12 * abs(x["comfort"][k]) for k in x["comfort"])
+    assert main(args[:4] + ["--simulated-s", "0.5"]) == 2
+    assert "at least 1 s of road" in capsys.readouterr().err
+    assert main(["bench", "--road", "--help"]) == 0 and "--state" in capsys.readouterr().out
+
+
+def test_step_profile_times_the_parts_of_the_fused_loop_and_the_whole_step_of_the_parallel_one(loaded):
+    """``profile.step_profile`` of a road State: every part of the fused loop, the whole step only of the
+    parallel one (a GPU's); the State is left as it was."""
+    from taichi_leaf.fe.profile import step_profile
+
+    curve, _, _ = vehicle.road_curve(Road("C", 20.0, 1.0, seed=3), fade=0.0)
+    pre = loaded.preloaded
+    for loop, parts in (("fused", {"elements", "contact", "search", "bodies", "nodes"}), ("parallel", set())):
+        st = State(loaded.state.mesh, pre.spring.material, vehicle.road_loads(loaded, curve), pre.solver,
+                   contact=stages.leaf_contacts(pre.spring, pre.friction, **pre.contact_kw), loop=loop)
+        st.continue_from(loaded.state)
+        step0, t0, x0 = st.step, st.time, st.positions()
+        p = step_profile(st, steps=20, repeats=1)
+        assert set(p["parts"]) == parts and p["step_s"] > 0, loop
+        assert (st.step, st.time) == (step0, t0) and np.array_equal(st.positions(), x0), loop   # restored

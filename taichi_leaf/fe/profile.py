@@ -57,12 +57,12 @@ def _fibres(st: Pack, scatter: ti.template(), fw: ti.template(), ntd: ti.types.v
 def step_profile(st, steps=2000, repeats=3):
     """Seconds per step of each part and of the whole step (medians of ``repeats``); the State is restored.
     Returns dict(parts={name: s per step}, step_s, other_s (the step less the parts: loop overhead,
-    curve lookups, atomics), shares)."""
+    curve lookups, atomics), shares). The parts' probes follow the fused (CPU) loop: for the parallel one
+    (a GPU's) only the whole step is timed (parts empty)."""
     import statistics
 
-    if st.loop != "fused":
-        raise ValueError("step_profile: the profile follows the fused (CPU) loop")
     saved = {k: a.to_numpy() for k, a in st.arrays.items()}
+    step0, time0 = st.step, st.time
     every = st.solver.contact_search_every
     probes = dict(
         elements=lambda n: _elements(st.pack, st.scatter, n),
@@ -71,6 +71,8 @@ def step_profile(st, steps=2000, repeats=3):
         bodies=lambda n: _bodies(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
         nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
         step=lambda n: st.advance(n))
+    if st.loop != "fused":
+        probes = dict(step=probes["step"])
     out = {}
 
     def restore():
@@ -89,8 +91,7 @@ def step_profile(st, steps=2000, repeats=3):
             times.append((time.perf_counter() - t0) / steps)
         out[name] = statistics.median(times)
     restore()
-    st.step -= repeats * steps + 2                       # advance() counted the profile's steps
-    st.time -= (repeats * steps + 2) * st.dt
+    st.step, st.time = step0, time0                      # advance() counted the profile's steps
     step = out.pop("step")
     parts = out
     return dict(parts=parts, step_s=step, other_s=step - sum(parts.values()),

@@ -140,23 +140,12 @@ def load_run(path, extra=None, kinds=("stand",)):
 def preload_for(cfg):
     """The preload of a run: from cfg['state'] if that file was saved for this spring, friction and scaling,
     else computed (and saved there if given). Returns (Preloaded, note for the report)."""
-    from .stages import StageMismatch, load_stage, preload, quasi_static_solver, save_stage
+    from .stages import load_stage, preload, quasi_static_solver, save_stage, saved_or_made
 
-    path = cfg.get("state")
     solver = quasi_static_solver(cfg.get("scaling", "auto"))
-    why = "no state file given"
-    if path is not None and Path(path).exists():
-        try:
-            return (load_stage(path, spring=cfg["spring"], friction=cfg["friction"], solver=solver),
-                    dict(path=str(path), reused=True))
-        except StageMismatch as e:
-            why = f"not reused: {e}"
-    elif path is not None:
-        why = "not there yet"
-    pre = preload(cfg["spring"], friction=cfg["friction"], solver=solver)
-    if path is not None:
-        save_stage(pre, path)
-    return pre, dict(path=None if path is None else str(path), reused=False, note=why)
+    return saved_or_made(cfg.get("state"),
+                         lambda p: load_stage(p, spring=cfg["spring"], friction=cfg["friction"], solver=solver),
+                         lambda: preload(cfg["spring"], friction=cfg["friction"], solver=solver), save_stage)
 
 
 @contextmanager

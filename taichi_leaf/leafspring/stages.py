@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -306,6 +307,23 @@ STAGE_FORMAT = "taichi_leaf.stage/1"
 
 class StageMismatch(ValueError):
     """A saved stage that does not belong to the spring, friction or mesh it is asked for."""
+
+
+def saved_or_made(path, load, make, save):
+    """(object, note): ``load(path)`` if the file exists and fits, else ``make()`` (then written with
+    ``save(object, path)``); path None: made, nothing read or written. note: dict(path, reused) and, when
+    made, why (a file that does not fit, a StageMismatch, also warns)."""
+    why = "no state file given" if path is None else "not there yet"
+    if path is not None and Path(path).exists():
+        try:
+            return load(path), dict(path=str(path), reused=True)
+        except StageMismatch as e:
+            why = f"not reused: {e}"
+            warnings.warn(f"{e}: made anew and saved there")
+    made = make()
+    if path is not None:
+        save(made, path)
+    return made, dict(path=None if path is None else str(path), reused=False, note=why)
 
 
 def mesh_hash(mesh):

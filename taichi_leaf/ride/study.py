@@ -169,6 +169,18 @@ def static_vehicle(spring, friction, vehicle, solver, **contact):
     return static_load(preload(spring, friction=friction, solver=solver, **contact), vehicle)
 
 
+def static_vehicle_saved(spring, friction, vehicle, solver, path):
+    """``static_vehicle`` of ``spring`` with ``solver``, from the file ``path`` (.npz, ``vehicle.save_loaded``)
+    if it was saved with them, else computed (and saved there; path None: neither). Returns (Loaded, note:
+    stages.saved_or_made)."""
+    from ..leafspring.stages import saved_or_made
+    from .vehicle import load_loaded, save_loaded
+
+    return saved_or_made(path, lambda p: load_loaded(p, spring=spring, friction=friction, solver=solver,
+                                                     vehicle=vehicle),
+                         lambda: static_vehicle(spring, friction, vehicle, solver), save_loaded)
+
+
 def run_road(cfg, out=None, progress=True, on_sample=None, resume=False, checkpoint_every=EVERY_S):
     """Preload, static load (with ``resume``: the checkpoint's), road: the three stages of one road run
     file; records streamed into the out folder, a checkpoint every ``checkpoint_every`` s of wall time,
