@@ -353,27 +353,37 @@ def stage_content(pre):
     return meta, {name: st.arrays[name].to_numpy() for name in StatePack.members if name not in _LOAD_ARRAYS}
 
 
-def save_stage(pre, path):
-    """Write a ``Preloaded`` to one .npz (``stage_content``); ``load_stage`` rebuilds it. Returns the path."""
-    meta, arrays = stage_content(pre)
+def write_meta_npz(path, meta, arrays):
+    """One compressed .npz at ``path``: ``meta`` as JSON under 'meta', beside the named ``arrays``. Returns the
+    path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as fh:      # a file object: np.savez would append .npz to another suffix
-        np.savez_compressed(fh, meta=np.array(json.dumps(meta, default=float)),
-                            **{f"state/{k}": a for k, a in arrays.items()})
+        np.savez_compressed(fh, meta=np.array(json.dumps(meta, default=float)), **arrays)
     return path
+
+
+def read_meta_npz(path, what):
+    """(meta, arrays) of a ``write_meta_npz`` file; ValueError naming ``path`` as not ``what`` if it is none."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return json.loads(str(z["meta"])), {k: z[k] for k in z.files if k != "meta"}
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{path}: not {what}: {e}") from None
+
+
+def save_stage(pre, path):
+    """Write a ``Preloaded`` to one .npz (``stage_content``); ``load_stage`` rebuilds it. Returns the path."""
+    meta, arrays = stage_content(pre)
+    return write_meta_npz(path, meta, {f"state/{k}": a for k, a in arrays.items()})
 
 
 def load_stage(path, spring=None, friction=None, solver=None):
     """Rebuild a ``Preloaded`` saved by ``save_stage`` (``stage_from``). Raises ValueError if the file is
     not a stage file."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            data = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("state/")}
-    except (OSError, ValueError, KeyError) as e:
-        raise ValueError(f"{path}: not a saved stage (.npz from save_stage): {e}") from None
+    meta, arrays = read_meta_npz(path, "a saved stage (.npz from save_stage)")
+    data = {k.split("/", 1)[1]: a for k, a in arrays.items() if k.startswith("state/")}
     if meta.get("format") != STAGE_FORMAT:
         raise ValueError(f"{path}: format {meta.get('format')!r}, expected {STAGE_FORMAT!r}")
     return stage_from(meta, data, path, spring, friction, solver)

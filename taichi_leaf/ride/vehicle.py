@@ -13,7 +13,6 @@ seat spring's the seat's weight, and the eye reactions of stage 2 equal the weig
 """
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +27,8 @@ from ..files import write_json
 from ..io import nodal_average
 from .linear_model import GRAVITY, Vehicle
 from ..fe.solver import State, element_stress, relax, run
-from ..leafspring.stages import StageMismatch, leaf_contacts, stage_content, stage_from
+from ..leafspring.stages import (StageMismatch, leaf_contacts, read_meta_npz, stage_content, stage_from,
+                                 write_meta_npz)
 from ..fe.stress import Recorder, surface_von_mises
 
 SIGNAL_COLUMNS = ("time_s", "road_m", "z_axle", "z_body", "z_seat", "acc_axle", "acc_body", "acc_seat",
@@ -126,37 +126,26 @@ def loaded_from(meta, arrays, path, spring=None, friction=None, solver=None, veh
         raise StageMismatch(f"{path}: saved with friction {saved_friction}, not {friction}")
     pre = stage_from(meta["preload"], {k[8:]: a for k, a in arrays.items() if k.startswith("preload.")}, path,
                      spring=spring, solver=solver)
-    vehicle, friction = saved_vehicle, saved_friction
-    st = _static_state(pre, vehicle, friction, meta["report"]["t_ramp_s"])[0]
+    st = _static_state(pre, saved_vehicle, saved_friction, meta["report"]["t_ramp_s"])[0]
     st.restore(meta["state"], {k[7:]: a for k, a in arrays.items() if k.startswith("static.")})
-    return Loaded(st, meta["report"], pre, vehicle, friction)
+    return Loaded(st, meta["report"], pre, saved_vehicle, saved_friction)
 
 
 def save_loaded(loaded, path):
     """Write a ``Loaded`` (preload and static vehicle load) to one .npz (``loaded_content``); ``load_loaded``
     rebuilds it. Returns the path."""
-    meta, arrays = loaded_content(loaded)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:      # a file object: np.savez would append .npz to another suffix
-        np.savez_compressed(fh, meta=np.array(json.dumps(meta, default=float)), **arrays)
-    return path
+    return write_meta_npz(path, *loaded_content(loaded))
 
 
 def load_loaded(path, **expected):
     """The ``Loaded`` saved by ``save_loaded`` at ``path``; ``expected``: spring, friction, solver, vehicle it
     must have been made with (``loaded_from``; StageMismatch if not). ValueError if it is no such file."""
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
-    except (OSError, ValueError, KeyError) as e:
-        raise ValueError(f"{path}: not a saved loaded spring (.npz from save_loaded): {e}") from None
+    what = "a saved loaded spring (.npz from save_loaded)"
+    meta, arrays = read_meta_npz(path, what)
     missing = [k for k in ("preload", "state", "report", "vehicle", "friction") if k not in meta]
     if missing:
-        raise ValueError(f"{path}: not a saved loaded spring (.npz from save_loaded): no {', '.join(missing)}")
-    return loaded_from(meta, arrays, path, **expected)
+        raise ValueError(f"{path}: not {what}: no {', '.join(missing)}")
+    return loaded_from(meta, arrays, Path(path), **expected)
 
 
 def _eye_force(st):
