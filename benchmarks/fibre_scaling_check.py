@@ -26,7 +26,8 @@ def loaded_modes(st, n_modes=16):
     pressed slave node to its segment's nodes (shape-weighted, normal and stick), held / linked dofs fixed."""
     import scipy.sparse as sp
 
-    from taichi_leaf.fe import hex8, mass_scaling as ms
+    from taichi_leaf.fe import hex8
+    from taichi_leaf.fe import mass_scaling as ms
 
     x = st.positions()
     geo = hex8.element_geometry(st.mesh.points[st.mesh.hexes], st.material)
@@ -69,9 +70,9 @@ def main():
     taichi_leaf.init(arch="cpu")
     from taichi_leaf.bench import COMFORT_CHANGES
     from taichi_leaf.fe.contact import Friction, friction_preset
+    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.ride.road import Road
-    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
     from taichi_leaf.ride.vehicle import road_run
 

@@ -71,11 +71,12 @@ def main():
         ap.error(f"--parts: choose from {PARTS}; --save-state needs --state, a count run --out")
     taichi_leaf.init(arch="cpu")
     import taichi as ti
+
     from taichi_leaf.fe import profile as P
     from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.ride.road import Road
-    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
     from taichi_leaf.ride.vehicle import loaded_content, loaded_from, road_run
 

@@ -36,10 +36,10 @@ def main():
     args = ap.parse_args()
     backend = taichi_leaf.init(arch=args.arch)
     from taichi_leaf.fe.contact import friction_preset
-    from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.fe.profile import step_profile
-    from taichi_leaf.ride.road import Road
     from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.linear_model import Vehicle
+    from taichi_leaf.ride.road import Road
     from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle_saved
     from taichi_leaf.ride.vehicle import road_run
 

@@ -19,8 +19,9 @@ import time
 import numpy as np
 
 import taichi_leaf
+from taichi_leaf.diagnosis import diagnose as dg
+from taichi_leaf.diagnosis import effects as fx
 from taichi_leaf.ride import comfort
-from taichi_leaf.diagnosis import diagnose as dg, effects as fx
 
 
 def main():

@@ -66,9 +66,9 @@ def child():
     impl.get_runtime().prog = Prog()
 
     from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.ride.road import Road
-    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle
     from taichi_leaf.ride.vehicle import road_run
 

@@ -29,8 +29,8 @@ SPAN = (-0.1007, -0.06)      # the study mesh's element of the lowest leaf just 
 def springs():
     import dataclasses
 
-    from taichi_leaf.ride import study
     from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride import study
 
     base = load_spring(MESHES / "default_7leaf.toml")
     road = {f"study{round(1000 * h)}": study.remesh(base, dict(element_length=h, through_thickness=1, across_width=1))
@@ -39,12 +39,13 @@ def springs():
 
 
 def static(names, out):
-    from taichi_leaf.fe import mesh as meshmod, stress
-    from taichi_leaf.ride import study
+    from taichi_leaf.fe import mesh as meshmod
+    from taichi_leaf.fe import stress
     from taichi_leaf.fe.config import Material
     from taichi_leaf.fe.contact import Friction
-    from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.fe.solver import State
+    from taichi_leaf.ride import study
+    from taichi_leaf.ride.linear_model import Vehicle
 
     for name in names:
         path = out / f"static_{name}.npz"
@@ -92,8 +93,8 @@ def static(names, out):
 
 def overhead(duration, out, fibre_scaling_dt=None):
     from taichi_leaf.fe import stress
-    from taichi_leaf.ride import study, vehicle
     from taichi_leaf.fe.contact import friction_preset
+    from taichi_leaf.ride import study, vehicle
     from taichi_leaf.ride.linear_model import Vehicle
     from taichi_leaf.ride.road import Road
 

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .fe import hex8, loads, mesh as meshmod
+from .fe import hex8, loads
+from .fe import mesh as meshmod
 from .fe.config import Material, Solver
 
 
@@ -258,9 +259,9 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scalin
     the loaded spring (preload and static load) of the unscaled run (.npz), reused if it matches and written
     if not; the scaled runs' beside it (STATE.fibre.npz, STATE.mass.npz)."""
     from .fe.contact import friction_preset
+    from .leafspring.spring import load_spring
     from .ride.linear_model import Vehicle
     from .ride.road import Road
-    from .leafspring.spring import load_spring
     from .ride.study import ROAD_MESH, SPEED, remesh, road_solver, static_vehicle_saved
     from .ride.vehicle import road_run
 

@@ -173,8 +173,8 @@ def cmd_sensitivity(args):
 
 def _check_sensitivity(args, levels):
     """The factors and levels checked against the spring before the out folder is made."""
-    from .ride.sensitivity import plan
     from .leafspring.spring import load_spring
+    from .ride.sensitivity import plan
     from .ride.study import ROAD_MESH, remesh
 
     plan(levels, remesh(load_spring(args.spring), ROAD_MESH), ROAD_MESH)
@@ -237,8 +237,8 @@ def cmd_stand_sweep(args):
 
 def cmd_run(args):
     """Run a simulation described by a run file (stand test, or road run: preload, static load, road)."""
-    from .ride import budget
     from .leafspring.experiment import load_run, run_stand
+    from .ride import budget
     from .ride.study import load_road_run, run_road
 
     if _run_kind(args.run_file) == "road":
@@ -367,9 +367,9 @@ def cmd_comfort(args):
 def cmd_fatigue(args):
     """Fatigue life of a road run's hot spots (stress.csv): rainflow, mean-stress correction, S-N curve, Miner;
     on a study folder the table of every case's worst hot spot."""
-    from .ride.fatigue import run_fatigue, study_fatigue
     from .files import write_json
     from .leafspring.spring import load_spring
+    from .ride.fatigue import run_fatigue, study_fatigue
 
     curve = load_spring(args.spring).fatigue if args.spring else None
     if (Path(args.run_dir) / "cases").is_dir():

@@ -30,6 +30,7 @@ def test_demo_writes_vtu_series_and_energy_and_renders(tmp_path, capsys):
 def test_rendered_cantilever_stress_peaks_at_the_clamp(tmp_path):
     """The solver's own cantilever: highest von Mises in the data and in the picture at the clamp."""
     from test_viz import image, object_mask
+
     from taichi_leaf.viz import render
 
     out = tmp_path / "demo"

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf.ride import comfort
 from taichi_leaf.io import write_csv
+from taichi_leaf.ride import comfort
 
 WK_TABLE = "iso2631_wk_table3.csv"
 DATA = Path(__file__).resolve().parent / "data"

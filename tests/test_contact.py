@@ -6,7 +6,8 @@ import warnings
 import numpy as np
 import pytest
 
-from taichi_leaf.fe import contact, loads, mesh as meshmod
+from taichi_leaf.fe import contact, loads
+from taichi_leaf.fe import mesh as meshmod
 from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.fe.contact import ContactPair, Friction, friction_coefficient, friction_presets
 from taichi_leaf.fe.solver import State, relax, run

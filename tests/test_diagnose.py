@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.cli import main
+from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.io import write_csv
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

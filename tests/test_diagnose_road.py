@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf.ride import comfort
-from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.cli import main
+from taichi_leaf.diagnosis import diagnose as dg
 from taichi_leaf.io import write_csv
+from taichi_leaf.ride import comfort
 from taichi_leaf.ride.road import MeasuredRoad
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

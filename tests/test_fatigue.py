@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 from taichi_leaf import cli
-
-from taichi_leaf.ride import fatigue
 from taichi_leaf.io import write_csv
 from taichi_leaf.leafspring.spring import SNCurve, load_spring
+from taichi_leaf.ride import fatigue
 
 SMALL = Path(__file__).parents[1] / "meshes" / "small_2leaf.toml"
 CURVE = SNCurve()                                   # the default: 51CrV4, Basquin sigma_f' 2005.68 MPa, b = -0.082

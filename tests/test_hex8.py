@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 import taichi as ti
-
 from im_element import im_stiffness
-from taichi_leaf.fe import hex8, loads, mesh as meshmod
+
+from taichi_leaf.fe import hex8, loads
+from taichi_leaf.fe import mesh as meshmod
 from taichi_leaf.fe.config import Material
 from taichi_leaf.fe.solver import State
 

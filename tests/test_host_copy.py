@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import taichi as ti
+from taichi.lang._ndarray import Ndarray
 
 from taichi_leaf.fe import host_copy
-from taichi.lang._ndarray import Ndarray
 
 KINDS = [  # (element type, shape): every kind the State holds, and 2-D ones
     (ti.f64, (7,)), (ti.i32, (5, 3)), (ti.types.vector(3, ti.f64), (6,)), (ti.types.vector(4, ti.i32), (3,)),

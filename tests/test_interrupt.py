@@ -18,12 +18,11 @@ import numpy as np
 import pytest
 
 from taichi_leaf import io
-
-from taichi_leaf.leafspring import stages
 from taichi_leaf.checkpoint import Checkpoints
 from taichi_leaf.cli import main
-from taichi_leaf.ride.linear_model import Vehicle
 from taichi_leaf.fe.solver import run
+from taichi_leaf.leafspring import stages
+from taichi_leaf.ride.linear_model import Vehicle
 from taichi_leaf.ride.vehicle import SignalRecord
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
@@ -223,8 +222,8 @@ def test_road_estimate_brackets_a_measured_fibre_step(tmp_path):
     """A fibre scaling the State fits to the model (study's "auto") reaches at most its target step: the
     estimate's steps run from the target's (fewest) to the unscaled step's (most), their ratio the steps'
     (every stage of a road run takes a number of steps inversely proportional to dt)."""
-    from taichi_leaf.ride.budget import _mesh_step, _preload_steps, road_estimate
     from taichi_leaf.leafspring.spring import load_spring
+    from taichi_leaf.ride.budget import _mesh_step, _preload_steps, road_estimate
     from taichi_leaf.ride.study import ROAD_MESH, remesh, road_solver
     spring = remesh(load_spring(Path(__file__).resolve().parents[1] / "meshes" / "default_7leaf.toml"), ROAD_MESH)
     solver = road_solver(None, "auto")

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from taichi_leaf.fe import hex8, mesh
 from taichi_leaf.fe import loads as L
 from taichi_leaf.fe import mass_scaling as ms
-from taichi_leaf.fe import mesh, hex8
 from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.fe.solver import InstabilityError, State
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from taichi_leaf import io
-
-from taichi_leaf.fe import loads, mesh as meshmod, solver
+from taichi_leaf.fe import loads, solver
+from taichi_leaf.fe import mesh as meshmod
 from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.fe.solver import InstabilityError, State, assembly_parts, relax, run
 

@@ -7,9 +7,10 @@ import meshio
 import numpy as np
 import pytest
 
-from taichi_leaf.fe import hex8, mesh as hexmesh
-from taichi_leaf.leafspring import spring as sp
 from taichi_leaf.cli import main
+from taichi_leaf.fe import hex8
+from taichi_leaf.fe import mesh as hexmesh
+from taichi_leaf.leafspring import spring as sp
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 SPRINGS = ["default_7leaf", "small_2leaf", "small_3leaf"]

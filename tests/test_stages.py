@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from taichi_leaf import io as tio
-from taichi_leaf.leafspring import stages
 from taichi_leaf.fe.contact import Friction, friction_preset
-from taichi_leaf.leafspring.experiment import load_run, preload_for
 from taichi_leaf.fe.solver import _LOAD_ARRAYS, StatePack
+from taichi_leaf.leafspring import stages
+from taichi_leaf.leafspring.experiment import load_run, preload_for
 from taichi_leaf.leafspring.spring import load_spring
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

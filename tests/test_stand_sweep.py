@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichi_leaf.ride import stand_sweep
 from taichi_leaf.cli import main
+from taichi_leaf.ride import stand_sweep
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 

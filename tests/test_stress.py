@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from taichi_leaf.fe import loads, mesh as meshmod, stress
+from taichi_leaf.fe import loads, stress
+from taichi_leaf.fe import mesh as meshmod
 from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.fe.solver import State, relax, result_fields
 
@@ -153,10 +154,9 @@ def small_road(tmp_path_factory):
     from test_vehicle import TEST_VEHICLE
 
     from taichi_leaf.leafspring import stages
-
+    from taichi_leaf.leafspring.spring import load_spring
     from taichi_leaf.ride import vehicle
     from taichi_leaf.ride.road import Road
-    from taichi_leaf.leafspring.spring import load_spring
 
     spring = dataclasses.replace(load_spring(Path(__file__).parents[1] / "meshes" / "stand_small.toml"), n_thickness=1)
     loaded = vehicle.static_load(stages.preload(spring), TEST_VEHICLE)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
+from taichi_leaf.fe.contact import friction_presets
 from taichi_leaf.ride import sweep
 from taichi_leaf.ride import uncertainty as uq
-from taichi_leaf.fe.contact import friction_presets
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the workers cannot import this test module

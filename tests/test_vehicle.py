@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from taichi_leaf.ride import linear_model as lm
 from taichi_leaf.fe import loads as L
 from taichi_leaf.fe import mesh
+from taichi_leaf.fe.config import Material, Solver
+from taichi_leaf.fe.solver import State
 from taichi_leaf.leafspring import stages
+from taichi_leaf.leafspring.spring import load_spring
+from taichi_leaf.ride import linear_model as lm
 from taichi_leaf.ride import vehicle
 from taichi_leaf.ride.comfort import weighted_rms
-from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.ride.road import Road
-from taichi_leaf.fe.solver import State
-from taichi_leaf.leafspring.spring import load_spring
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from test_io import box_mesh
 
 from taichi_leaf import io
-from test_io import box_mesh
 from taichi_leaf.viz import plots, render
 
 AMPLITUDES = (0.5, 1.0, 0.7)  # peak von Mises of each step, in units of PEAK_PA

@@ -67,14 +67,14 @@ from scipy import signal, stats
 from scipy.optimize import lsq_linear
 from scipy.stats import qmc
 
-from ..ride import comfort
-from . import effects as fx
 from .. import interrupt
-from ..leafspring.experiment import load_run, step_estimate
 from ..files import read_toml, write_json
 from ..io import read_csv, write_csv
+from ..leafspring.experiment import load_run, step_estimate
 from ..leafspring.stages import SAMPLES_PER_CYCLE
+from ..ride import comfort
 from ..ride.study import ROAD_TABLES, remesh, road_settings
+from . import effects as fx
 
 STAND_COLUMNS = ("time_s", "displacement_m", "force_N")
 ROAD_COLUMNS = ("time_s", "road_m", "acc_axle", "acc_body", "acc_seat")

@@ -20,7 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from . import contact as contact_mod, hex8, loads as loads_mod, mass_scaling
+from . import contact as contact_mod
+from . import hex8, mass_scaling
+from . import loads as loads_mod
 from .config import Material, Solver
 from .contact import cell_id, cell_of, contact_energy, contact_force, contact_gap, search_slave, segment_centroid
 from .mass_scaling import FMAX
@@ -724,7 +726,7 @@ def result_fields(st):
         point.update(contact_pressure=r["pressure"], contact_state=state,
                      contact_shear=np.divide(shear, area, out=np.zeros_like(shear), where=area > 0))
     cell = dict(von_mises=vm, stress=s6)
-    from .stress import surface_fields   # top/bottom-face stresses (hex8.surface_stress)
+    from .stress import surface_fields  # top/bottom-face stresses (hex8.surface_stress)
     surface_point, surface_cell = surface_fields(st)
     point.update(surface_point)
     cell.update(surface_cell)

@@ -35,8 +35,17 @@ from ..fe import loads as L
 from ..fe.config import Material, Solver
 from ..fe.contact import ContactPair, Friction
 from ..fe.solver import _LOAD_ARRAYS, DEFAULT_VTU_EVERY, State, StatePack, relax, run
-from .spring import (Leaf, SNCurve, Spring, build_mesh, centre_gaps, rate_stepped_stack, rate_triangular_plate,
-                     spring_mass, surface_height)
+from .spring import (
+    Leaf,
+    SNCurve,
+    Spring,
+    build_mesh,
+    centre_gaps,
+    rate_stepped_stack,
+    rate_triangular_plate,
+    spring_mass,
+    surface_height,
+)
 
 SAMPLES_PER_CYCLE = 200      # stand record points per cycle (each a whole number of time steps apart)
 STAND_CHUNK = 10             # record points per energy sample of a stand run (checks, energy.csv, VTU)

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .comfort import read_time_series_csv
 from ..io import write_csv
+from .comfort import read_time_series_csv
 
 # Gd(Omega0) geometric means of ISO 8608 classes A..H in m^3/rad (paper Table 4 lists A..C).
 ROAD_CLASSES = {c: 4.0 ** i * 1e-6 for i, c in enumerate("ABCDEFGH")}

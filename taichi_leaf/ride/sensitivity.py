@@ -383,9 +383,9 @@ def sensitivity(spring_path, out, levels, classes=("A", "C"), seed=1, duration=2
     import os
     import time
 
-    from . import sweep
     from ..files import write_json
     from ..leafspring.spring import load_spring
+    from . import sweep
     from .study import ROAD_MESH, check_roads, remesh
 
     mesh = ROAD_MESH if mesh is None else mesh

@@ -292,8 +292,8 @@ def check_roads(spring_path, out, duration, fade, skip, classes, cases, jobs, me
     """The checks of a road sweep before anything starts: classes, fade / skip against the duration, the
     scaling values and the size of the files and memory (budget.road_estimate: ``cases`` road runs from
     ``setups`` preloads, ``jobs`` at a time). Returns the skip (s)."""
-    from .budget import road_estimate
     from ..leafspring.spring import load_spring
+    from .budget import road_estimate
 
     for c in classes:
         Road(c, SPEED, duration, seed)
@@ -326,8 +326,8 @@ def study(spring_path, out, duration=20.0, seed=1, jobs=None, arch="cpu", mesh=N
     (taichi_leaf.ride.study_stats), out/fatigue_table.csv / .md (each case's worst hot spot, taichi_leaf.ride.fatigue),
     out/study.json and the figures (taichi_leaf.viz.study). Returns the list of result rows.
     """
-    from . import sweep
     from ..fe.contact import friction_preset
+    from . import sweep
 
     if not duration > 0:
         raise ValueError(f"duration={duration!r} s: must be > 0")

@@ -228,9 +228,9 @@ def uncertainty(spring_path, out, samples, order=1, surfaces=("dry_clean", "rust
     overlap rows, difference rows)."""
     import time
 
-    from . import sweep
     from ..fe.contact import friction_preset
     from ..files import write_json
+    from . import sweep
     from .study import ROAD_MESH, check_roads, paper_table5
 
     mesh = ROAD_MESH if mesh is None else mesh

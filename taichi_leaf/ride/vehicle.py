@@ -21,15 +21,14 @@ import numpy as np
 from scipy import signal
 
 from ..fe import loads as L
-from .comfort import comfort_metrics
 from ..fe.contact import Friction
+from ..fe.solver import State, element_stress, relax, run
+from ..fe.stress import Recorder, surface_von_mises
 from ..files import write_json
 from ..io import nodal_average
+from ..leafspring.stages import StageMismatch, leaf_contacts, read_meta_npz, stage_content, stage_from, write_meta_npz
+from .comfort import comfort_metrics
 from .linear_model import GRAVITY, Vehicle
-from ..fe.solver import State, element_stress, relax, run
-from ..leafspring.stages import (StageMismatch, leaf_contacts, read_meta_npz, stage_content, stage_from,
-                                 write_meta_npz)
-from ..fe.stress import Recorder, surface_von_mises
 
 SIGNAL_COLUMNS = ("time_s", "road_m", "z_axle", "z_body", "z_seat", "acc_axle", "acc_body", "acc_seat",
                   "spring_force_N", "friction_J")

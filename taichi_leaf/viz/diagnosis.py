@@ -23,7 +23,6 @@ from taichi_leaf.io import read_csv
 
 from .plots import _save
 
-
 ROAD_CHANNELS = ("acc_seat", "acc_body", "acc_axle")
 
 
