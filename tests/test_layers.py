@@ -22,6 +22,7 @@ def layer_of(parts):
         return "files"
     if parts[0] in LAYERS or parts[0] == "viz":
         return parts[0]
+    assert parts[0] in TOP, f"taichi_leaf.{parts[0]}: a top-level module this test does not know: give it a layer"
     return TOP[parts[0]]
 
 
@@ -61,7 +62,7 @@ def exists(pkg, target):
     package's __init__ (``from taichi_leaf import init``)."""
     where = pkg.joinpath(*target)
     return (where.with_suffix(".py").exists() or (where / "__init__.py").exists()
-            or (where.parent / "__init__.py").exists() and not where.parent.joinpath(where.name).is_dir())
+            or (where.parent / "__init__.py").exists() and not where.is_dir())
 
 
 def upward_imports(pkg):
