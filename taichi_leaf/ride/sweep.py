@@ -219,7 +219,7 @@ def _submit(sweep, todo, out, c, progress, on_result):
                     return
                 amount = min(amount, cases[key].cost - reported[key])
                 reported[key] += amount
-                bar.update(amount)
+                bar.update(min(amount, bar.total - bar.n))   # (the costs' sums differ by round-off: no overshoot)
 
         def event(ev):
             key, amount = ev[1]
