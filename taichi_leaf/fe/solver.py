@@ -158,7 +158,7 @@ class StatePack:
         sl_ft=(vec3, 1), sl_fn=(ti.f64, 1), sl_gap=(ti.f64, 1), sl_state=(ti.i32, 1),
         sl_work=(ti.types.vector(2, ti.f64), 1), sl_n=(vec3, 1), sl_w=(ti.f64, 1), grid_start=(ti.i32, 1), grid_segs=(ti.i32, 1), grid_cursor=(ti.i32, 1),
         # through-thickness fibres (node ids, -1 padded), their (beta_x, beta_y, beta_z, linked body + 1, 1 if
-        # free: State._free_fibres, _mark_traced_fibres) and the free ones' M*^-1
+        # free: State._free_fibres, _mark_traced_fibres) and their M*^-1 (fibre_solve)
         fib=(ti.types.vector(FMAX, ti.i32), 1), fib_par=(ti.types.vector(5, ti.f64), 1),
         fib_inv=(ti.types.matrix(FMAX + 1, 3, ti.f64), 1),
         # rigid bodies (loads.RigidBody), their linked nodes, spring-dampers and work accumulators
