@@ -17,6 +17,7 @@ before each probe. Prints JSON: per part the medians of A and B (us a step; the 
 
 import argparse
 import importlib
+import importlib.util
 import io
 import json
 import pickle
@@ -31,8 +32,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 MESHES = REPO / "meshes"
 PARTS = ("elements", "contact", "search", "bodies", "nodes", "step")
-LAYER = dict(vehicle="ride", road="ride", study="ride", linear_model="ride", spring="leafspring", contact="fe",
-             profile="fe")
+LAYERS = ("fe", "leafspring", "ride", "diagnosis", "")   # subpackages; "" the top (revisions before the layers)
 
 
 class _Done(Exception):
@@ -53,12 +53,13 @@ def export(rev, name, root):
 
 
 def module(name, mod):
-    """Module ``mod`` of package ``name``: in its layer's subpackage (taichi_leaf.fe.solver), or at the top in
-    revisions before the layers (taichi_leaf.solver)."""
-    try:
-        return importlib.import_module(f"{name}.{LAYER[mod]}.{mod}")
-    except ModuleNotFoundError:
-        return importlib.import_module(f"{name}.{mod}")
+    """Module ``mod`` of package ``name``: in the layer subpackage that holds it (taichi_leaf.fe.solver), or at
+    the top in revisions before the layers (taichi_leaf.solver)."""
+    for layer in LAYERS:
+        where = f"{name}.{layer}.{mod}" if layer else f"{name}.{mod}"
+        if importlib.util.find_spec(where.rsplit(".", 1)[0]) and importlib.util.find_spec(where):
+            return importlib.import_module(where)
+    raise ModuleNotFoundError(f"{mod} in {name}")
 
 
 def road_state(name, state_file):

@@ -172,6 +172,12 @@ def run_benchmark(sizes=(1000, 10000, 100000), loops=("fused", "parallel"), repe
                 vtu_output=vtu_overhead(samples=vtu_samples, repeats=repeats))
 
 
+def _state_path(state, k, scaling):
+    """File of run k's saved stage: ``state`` itself for the first run, STATE.<scaling>.npz beside it for the
+    others (None without a state)."""
+    return None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{scaling}.npz")
+
+
 def _stand_preload(spring, solver, state):
     """The frictionless preload of ``spring`` with ``solver``: from ``state`` (.npz) if it was saved with
     them, else computed (and saved there). Returns (Preloaded, note: stages.saved_or_made)."""
@@ -202,7 +208,7 @@ def stand_benchmark(spring_file, frequency=2.0, amplitude=0.005, offset=0.01, fr
     spring = spring if mesh is None else remesh(spring, mesh)
     rows = []
     for k, scaling in enumerate(scalings):
-        path = None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{scaling}.npz")
+        path = _state_path(state, k, scaling)
         t0 = time.perf_counter()
         pre, note = _stand_preload(spring, quasi_static_solver(scaling), path)
         preload_total = time.perf_counter() - t0          # with the State's set-up and the fibre planner
@@ -275,7 +281,7 @@ def road_benchmark(spring_file, duration=2.0, mass_scaling_dt=None, fibre_scalin
         + ([("mass", road_solver(mass_scaling_dt=mass_scaling_dt))] if mass_scaling_dt else [])
     rows = []
     for k, (name, solver) in enumerate(cases):
-        path = None if state is None else Path(state) if k == 0 else Path(state).with_suffix(f".{name}.npz")
+        path = _state_path(state, k, name)
         loaded, note = static_vehicle_saved(spring, friction_preset(friction), Vehicle(), solver, path)
         grab = {}
         rep = road_run(loaded, road, fade=min(0.5, skip / 2), t_skip=skip, progress=False,
