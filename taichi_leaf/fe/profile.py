@@ -65,11 +65,11 @@ def step_profile(st, steps=2000, repeats=3):
     step0, time0 = st.step, st.time
     every = st.solver.contact_search_every
     probes = dict(
-        elements=lambda n: _elements(st.pack, st.scatter, n),
-        contact=lambda n: _contact(st.pack, st.scatter, ti.Vector([n, st.dt])),
-        search=lambda n: _search(st.pack, st.scatter, max(1, n // every)),
-        bodies=lambda n: _bodies(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
-        nodes=lambda n: _fibres(st.pack, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
+        elements=lambda n: st.launch(_elements, st.scatter, n),
+        contact=lambda n: st.launch(_contact, st.scatter, ti.Vector([n, st.dt])),
+        search=lambda n: st.launch(_search, st.scatter, max(1, n // every)),
+        bodies=lambda n: st.launch(_bodies, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
+        nodes=lambda n: st.launch(_fibres, st.scatter, st.fw, ti.Vector([n, st.time, st.dt])),
         step=lambda n: st.advance(n))
     if st.loop != "fused":
         probes = dict(step=probes["step"])

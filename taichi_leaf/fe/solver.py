@@ -21,7 +21,7 @@ import numpy as np
 import taichi as ti
 
 from . import contact as contact_mod
-from . import hex8, mass_scaling
+from . import hex8, launch, mass_scaling
 from . import loads as loads_mod
 from .config import Material, Solver
 from .contact import cell_id, cell_of, contact_energy, contact_force, contact_gap, search_slave, segment_centroid
@@ -291,7 +291,7 @@ class State:
                                   grid_origin=cdata["grid_origin"], grid_cell=float(cdata["grid_cell"]),
                                   grid_dims=[int(d) for d in cdata["grid_dims"]])
         self._fib_free = data["fib_par"][:, 4].copy()     # before traces: _mark_traced_fibres
-        self.pack = StatePack.make(self.arrays, **self._pack_scalars)
+        self._make_pack()
         self.trace_every, self.trace_max, self._trace_n, self.trace_layout = 0, 0, 0, (0, -1)
         self.resolve_penetration = resolve_penetration
         self.penetration_tol = penetration_tol
@@ -424,14 +424,20 @@ class State:
             trace[-1, 0] = self.step
         self.trace.from_numpy(trace)
 
+    def _make_pack(self):
+        """The State's arrays and scalars as one argument pack (anew when an array is replaced), and the
+        prepared launches of the kernels with it (fe.launch: ~0.25 ms a launch instead of Taichi's ~0.7)."""
+        self.pack = StatePack.make(self.arrays, **self._pack_scalars)
+        self.launch = launch.Launcher(self.pack)
+
     def _start(self):
         """Central-difference start: store v_{-1/2} = v_0 - dt/2 a_0 so the first step gives v_{1/2}."""
         if not self._started:
             if self.contact:
-                _search_parallel(self.pack, self.scatter)
+                self.launch(_search_parallel, self.scatter)
                 self._check_initial_penetration()
-            _forces(self.pack, self.scatter, ti.Vector([self.dt, 0.0]))
-            _half_step_back(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt]))
+            self.launch(_forces, self.scatter, ti.Vector([self.dt, 0.0]))
+            self.launch(_half_step_back, self.scatter, self.fw, ti.Vector([self.time, self.dt]))
             self._started = True
             self.energy0 = None
             self.energies()   # the reference total energy of the balance
@@ -439,7 +445,7 @@ class State:
     def _check_initial_penetration(self):
         """Warn (naming node, pair and depth) about slave nodes that start inside a master surface;
         with resolve_penetration=True move them onto it (reference and current position)."""
-        _contact_gaps(self.pack, self.scatter)
+        self.launch(_contact_gaps, self.scatter)
         gap = self.sl_gap.to_numpy()
         nodes = self.contact_data["sl_node"]
         tol = self.penetration_tol
@@ -537,7 +543,7 @@ class State:
         self.trace_el.from_numpy(np.concatenate([elements, np.zeros(1 - min(1, len(elements)), np.int32)]))
         self.trace_grp.from_numpy(grp)
         self._mark_traced_fibres()
-        self.pack = StatePack.make(self.arrays, **self._pack_scalars)
+        self._make_pack()
         self.trace_every, self.trace_max, self._trace_n = int(every), int(max_steps), 0
         self.trace_layout = (len(elements), groups)
 
@@ -594,7 +600,7 @@ class State:
         if self.loop == "fused":
             self._fused(0, self.solver.damping_alpha, 0, now_row=last)
         else:
-            _trace_now(self.pack, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
+            self.launch(_trace_now, self.scatter, self.fw, self._trace_par(last, self.step, self.time))
         return self.trace.to_numpy()[last]
 
     def _trace_par(self, row, step, t):
@@ -603,7 +609,7 @@ class State:
     def _fused(self, n_steps, alpha, trace_every, now_row=None):
         """The fused loop (_run_fused): n_steps steps, trace rows every trace_every (0: none), then with
         ``now_row`` trace row now_row of the state reached (-1: an energy sample)."""
-        _run_fused(self.pack, self.scatter, self.fw, ti.Vector(
+        self.launch(_run_fused, self.scatter, self.fw, ti.Vector(
             [self.time, self.dt, alpha, n_steps, self.step, self.solver.contact_search_every, trace_every,
              *self.trace_layout, float(now_row is not None), -1 if now_row is None else now_row], ti.f64))
 
@@ -616,16 +622,16 @@ class State:
         contact forces minus external loads on those nodes (quasi-static: inertia neglected)."""
         ids = self.mesh.node_set(nodes)
         f = self.internal_forces()
-        _node_external(self.pack, self.scatter, self.time)
+        self.launch(_node_external, self.scatter, self.time)
         f_ext = self.f.to_numpy()[:self.n_nodes]
-        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
+        self.launch(_clear_forces, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return (f - f_ext)[ids].sum(axis=0)
 
     def internal_forces(self):
         """Assembled internal (element + contact) nodal forces (n, 3) at the current positions."""
-        _forces(self.pack, self.scatter, ti.Vector([self.dt, 1.0]))
+        self.launch(_forces, self.scatter, ti.Vector([self.dt, 1.0]))
         f = self.f.to_numpy()[:self.n_nodes]
-        _clear_forces(self.pack, self.scatter)   # scatter mode expects a zero buffer before the next element loop
+        self.launch(_clear_forces, self.scatter)   # scatter mode expects a zero buffer before the next element loop
         return f
 
     def element_results(self):
@@ -640,7 +646,7 @@ class State:
         if self.loop == "fused":
             self._fused(0, self.solver.damping_alpha, 0, now_row=-1)
         else:    # (a parallel loop at the kernel's top level: in the fused loop's it would run on one thread)
-            _sample(self.pack, self.scatter, self.fw, ti.Vector([self.time, self.dt, self.solver.damping_alpha]))
+            self.launch(_sample, self.scatter, self.fw, ti.Vector([self.time, self.dt, self.solver.damping_alpha]))
         e = dict(time_s=self.time, step=self.step, **{k: float(v) for k, v in energy_terms(self.sums.to_numpy()).items()})
         total = sum(e[k] for k in ("kinetic_J", "internal_J", "hourglass_J", "contact_J", "friction_J",
                                    "damping_J", "vehicle_spring_J"))
@@ -665,10 +671,10 @@ class State:
             for k in range(n_steps):
                 t = self.time + k * self.dt
                 if self.contact and (self.step + k) % every == 0:
-                    _search_parallel(self.pack, self.scatter)
-                _step_parallel(self.pack, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
+                    self.launch(_search_parallel, self.scatter)
+                self.launch(_step_parallel, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
                 if trace and (self.step + k + 1) % trace == 0:
-                    _trace_now(self.pack, self.scatter, self.fw, self._trace_par(
+                    self.launch(_trace_now, self.scatter, self.fw, self._trace_par(
                         (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1, t + self.dt))
         self._trace_n = (self.step + n_steps) // trace - self.step // trace if trace else 0
         self.step += n_steps
