@@ -11,7 +11,13 @@ from taichi_leaf.fe import loads as L
 from taichi_leaf.fe import mesh as meshmod
 from taichi_leaf.fe.config import Material, Solver
 from taichi_leaf.fe.contact import ContactPair, Friction
-from taichi_leaf.fe.solver import InstabilityError, Pack, State, StatePack, _step_parallel
+from taichi_leaf.fe.solver import (
+    InstabilityError,
+    Pack,
+    State,
+    StatePack,
+    _step_parallel,
+)
 
 MAT = Material()
 

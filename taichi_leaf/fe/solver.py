@@ -1495,7 +1495,8 @@ def _search_parallel(st: Pack, scatter: ti.template()):
 def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
     """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
     kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
-    bodies, the nodes), while each launch costs ~0.6 ms of Python for the State's argument pack."""
+    bodies, the nodes): a launch with the State's pack costs ~0.1-0.2 ms of Python prepared (fe.launch), ~0.6
+    through Taichi's call."""
     all_forces(st, scatter, tda[1], 1)
     bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
     for f in range(st.fib.shape[0]):
