@@ -31,3 +31,4 @@ step 200 road_step_gpu.json python3 benchmarks/road_step_profile.py --arch gpu -
 step 150 bench_gpu.json $TL --arch gpu bench --sizes 1000 10000 100000 1000000 --repeats 3 --json
 step 90 bench_contact_gpu.json $TL --arch gpu bench --contact --sizes 1000 10000 100000 --json
 step 120 tests_mass_scaling_gpu.txt env TAICHI_LEAF_ARCH=gpu python3 -m pytest -q tests/test_mass_scaling.py -p no:cacheprovider
+step 90 tests_launch_gpu.txt env TAICHI_LEAF_ARCH=gpu python3 -m pytest -q tests/test_launch.py -p no:cacheprovider

@@ -69,6 +69,11 @@ def test_prepared_launches_give_taichis_own_numbers_bit_for_bit(loop, contact):
     used = [k[0].__name__ for k, p in st.launch.prepared.items() if isinstance(p, launch.Prepared)]
     assert ("_run_fused" if loop == "fused" else "_step_parallel") in used, used
     assert np.abs(ref.displacements()).max() > 1e-6        # the strips moved
+    if loop == "parallel" and st.scatter == 1:
+        # a GPU (TAICHI_LEAF_ARCH=gpu, benchmarks/gpu_check.sh): the elements scatter with atomics in an order
+        # the device decides; the loop structures' own tolerance, 1e-12 of the positions
+        assert np.abs(st.positions() - ref.positions()).max() < 1e-12 * np.abs(m.points).max()
+        return
     a, b = arrays(ref), arrays(st)
     for k in a:
         assert np.array_equal(a[k], b[k]), k
