@@ -1,5 +1,5 @@
 """Prepared kernel launches: a State's kernels launched with its argument pack without Taichi's per-call
-argument handling (README, "Performance": launches).
+argument handling (README, "Performance", "Prepared launches").
 
 Taichi's ``Kernel.__call__`` takes ~0.7 ms with the State's pack here: it rebuilds the kernel's cache key from
 every argument (each of the pack's ~57 arrays type-checked, ``TaichiCallableTemplateMapper.extract``), walks
