@@ -84,7 +84,7 @@ def test_prepared_launches_give_taichis_own_numbers_bit_for_bit(loop, contact):
         bad = State(m, MAT, bc, Solver(energy_every=50, fibre_scaling_dt=4.0e-6), loop=loop)
         bad.advance(1)
         bad.advance(1)
-        p = bad.launch.prepared[(_step_parallel, (bad.scatter, bad.fw))]
+        p = bad.launch.prepared[(_step_parallel, (bad.scatter, bad.fw, 1))]
         names = list(StatePack.members)          # the pack's arrays, in Prepared.arrays' order
         slots = [s for s, _ in p.arrays]
         arrs = [arr for _, arr in p.arrays]
@@ -110,7 +110,7 @@ def test_prepared_launches_of_the_parallel_loop_with_contact_agree_to_round_off(
     pairs = [ContactPair("hi.z0", "lo.z1")]
     ref, _ = run(m, bc, pairs, "parallel", False)
     st, _ = run(m, bc, pairs, "parallel", True)
-    assert isinstance(st.launch.prepared[(_step_parallel, (st.scatter, st.fw))], launch.Prepared)
+    assert isinstance(st.launch.prepared[(_step_parallel, (st.scatter, st.fw, 1))], launch.Prepared)
     assert np.abs(ref.displacements()).max() > 1e-6
     assert np.abs(st.positions() - ref.positions()).max() < 1e-12 * np.abs(m.points).max()
 
@@ -169,3 +169,53 @@ def test_prepared_launch_sets_every_kind_of_value_and_leaves_the_rest_to_taichi(
     assert not off.launch.on
     off.launch(_int, 1, 4)
     assert off.sums.to_numpy()[3] == 4 and not off.launch.prepared
+
+
+def test_the_parallel_loop_takes_several_steps_a_launch_where_no_search_or_trace_row_falls_inside():
+    """steps_per_launch = 2 (a GPU takes solver.GPU_STEPS_PER_LAUNCH) against the CPU's 1: two strips with
+    frictionless contact, fibres, a body and gravity, traced every 50 steps, searched every 10; advances of 3
+    (its last step alone), 148 (starting off a multiple of 2) and 149 steps. Positions to 1e-12 of the
+    coordinates and trace rows to 1e-9 of each column's largest value (the sub-steps' times are summed in the
+    kernel, t0 + k dt, where the single steps take them from Python: round-off, amplified by the contact's
+    atomics in an order the threads decide); every 2-step launch starts on an even step, and a single step
+    only where a block would not fit. A step count that is not a whole number >= 1 is refused."""
+    m, bc, _ = two_strips(True)
+    pairs = [ContactPair("hi.z0", "lo.z1")]
+    out = {}
+    for ks in (1, 2):
+        st = State(m, MAT, bc, Solver(energy_every=50, fibre_scaling_dt=4.0e-6), contact=pairs, loop="parallel",
+                   steps_per_launch=ks)
+        assert st.steps_per_launch == ks and st.solver.contact_search_every == 10
+        st.set_trace(50, 200)
+        launches = []
+        call = st.launch.__call__
+
+        def counted(kernel, *args):
+            if kernel is _step_parallel:
+                launches.append((st.step, args[2]))
+            return call(kernel, *args)
+
+        st.launch = counted
+        for n in (3, 148, 149):
+            first = st.step
+            starts = len(launches)
+            st.advance(n)
+            steps = launches[starts:]
+            assert sum(k for _, k in steps) == n
+            if ks == 2:      # the advance's own steps: a block at every even step where it fits
+                k_at = first
+                for _, k in steps:
+                    assert k == (2 if k_at % 2 == 0 and k_at + 2 <= first + n else 1), (first, n, steps)
+                    k_at += k
+            else:
+                assert all(k == 1 for _, k in steps)
+        out[ks] = st.positions(), st.trace_rows()
+    (x1, tr1), (x2, tr2) = out[1], out[2]
+    assert np.abs(x1 - m.points).max() > 1e-6
+    assert np.abs(x2 - x1).max() < 1e-12 * np.abs(m.points).max()
+    assert tr1.shape == tr2.shape and len(tr1) >= 2
+    scale = np.maximum(np.abs(tr1).max(axis=0), 1e-300)
+    assert (np.abs(tr2 - tr1) <= 1e-9 * scale).all()
+    for bad in (0, 1.5, -2):
+        with pytest.raises(ValueError, match="steps_per_launch"):
+            State(m, MAT, bc, Solver(), loop="parallel", steps_per_launch=bad)

@@ -33,6 +33,10 @@ N_SUMS = 17                  # energy and residual reductions, see _sample
 # 1.11x the fused loop's one, at 97,336 1.66x (benchmarks/threads.py); one thread keeps the fused loop (0.63x, 0.86x)
 FUSED_MAX_ELEMENTS = 10000
 DEFAULT_VTU_EVERY = 10       # energy samples between VTU steps (2000 steps at the default energy_every)
+# steps the parallel loop takes in one launch on a GPU, where every launch costs ~0.15 ms of Python (fe.launch)
+# and a leaf spring's step far less on the device; a CPU's parallel loop takes 1 (a step of its >1e4 elements
+# costs ~10x the launch, and each step more in a launch is another copy of the step to compile)
+GPU_STEPS_PER_LAUNCH = 10
 
 
 class InstabilityError(RuntimeError):
@@ -105,7 +109,7 @@ def assembly_parts(hexes, n_nodes, parts):
     part = np.repeat(np.searchsorted(bounds, np.arange(ne), side="right") - 1, 8)
     node = hexes.ravel().astype(np.int64)
     pairs = np.unique(node * parts + part)
-    p_node, p_part = pairs // parts, pairs % parts
+    p_node = pairs // parts
     first = np.ones(len(pairs), bool)
     first[1:] = p_node[1:] != p_node[:-1]           # pairs are sorted by node, then part: the owner first
     extra = ~first
@@ -202,7 +206,7 @@ class State:
     """Owns the Taichi fields of one model: mesh geometry, nodal state, loads and energy accumulators."""
 
     def __init__(self, mesh, material=Material(), loads=(), solver=Solver(), contact=(), loop=None,
-                 resolve_penetration=False, penetration_tol=None):
+                 resolve_penetration=False, penetration_tol=None, steps_per_launch=None):
         import taichi_leaf
         if not taichi_leaf.is_initialised():
             raise RuntimeError("call taichi_leaf.init(arch=...) before building a State")
@@ -229,6 +233,12 @@ class State:
             raise ValueError(f"loop={self.loop!r}: use 'fused' or 'parallel'")
         # scatter: 1 (serial loop or GPU atomics) or the number of parts of a parallel CPU loop (element_pass)
         self.scatter = PARTS_PER_THREAD * threads if self.loop == "parallel" and arch_cpu else 1
+        # steps of the parallel loop in one launch (_step_parallel; where a search or a trace row falls inside, one)
+        if steps_per_launch is None:
+            steps_per_launch = 1 if arch_cpu else GPU_STEPS_PER_LAUNCH
+        if int(steps_per_launch) != steps_per_launch or steps_per_launch < 1:
+            raise ValueError(f"steps_per_launch={steps_per_launch!r}: must be a whole number >= 1")
+        self.steps_per_launch = int(steps_per_launch)
 
         tables = [c.table() for c in spec["curves"]] or [(0.0, 1.0, np.zeros(2))]
         n_tab = max(len(t[2]) for t in tables)
@@ -668,14 +678,20 @@ class State:
         if self.loop == "fused":
             self._fused(n_steps, alpha, trace)
         else:
-            for k in range(n_steps):
-                t = self.time + k * self.dt
-                if self.contact and (self.step + k) % every == 0:
+            ks = self.steps_per_launch     # a launch of ks steps starts at a multiple of ks, so that no search or
+            # trace row (every, trace: multiples of ks) falls inside it
+            blocks = ks > 1 and (not self.contact or every % ks == 0) and (not trace or trace % ks == 0)
+            k = 0
+            while k < n_steps:
+                t, s = self.time + k * self.dt, self.step + k
+                if self.contact and s % every == 0:
                     self.launch(_search_parallel, self.scatter)
-                self.launch(_step_parallel, self.scatter, self.fw, ti.Vector([t, self.dt, alpha]))
-                if trace and (self.step + k + 1) % trace == 0:
+                n = ks if blocks and s % ks == 0 and k + ks <= n_steps else 1
+                self.launch(_step_parallel, self.scatter, self.fw, n, ti.Vector([t, self.dt, alpha]))
+                k += n
+                if trace and (s + n) % trace == 0:
                     self.launch(_trace_now, self.scatter, self.fw, self._trace_par(
-                        (self.step + k + 1) // trace - self.step // trace - 1, self.step + k + 1, t + self.dt))
+                        (s + n) // trace - self.step // trace - 1, s + n, t + n * self.dt))
         self._trace_n = (self.step + n_steps) // trace - self.step // trace if trace else 0
         self.step += n_steps
         self.time += n_steps * self.dt
@@ -1492,15 +1508,18 @@ def _search_parallel(st: Pack, scatter: ti.template()):
 
 
 @ti.kernel
-def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), tda: ti.types.vector(3, ti.f64)):
-    """One step of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
-    kernel's top level is a parallel task of its own, run in order (element and contact forces, the rigid
-    bodies, the nodes): a launch with the State's pack costs ~0.1-0.2 ms of Python prepared (fe.launch), ~0.6
-    through Taichi's call."""
-    all_forces(st, scatter, tda[1], 1)
-    bodies_step(st, scatter, fw, tda[0], tda[1], tda[2])
-    for f in range(st.fib.shape[0]):
-        fibre_update(st, scatter, fw, f, tda[0], tda[1], tda[2])
+def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.template(),
+                   tda: ti.types.vector(3, ti.f64)):
+    """n steps of the parallel loop from t = tda[0] (dt, damping alpha) in one launch: every loop at the
+    kernel's top level is a parallel task of its own, run in order (per step: element and contact forces, the
+    rigid bodies, the nodes). A launch with the State's pack costs ~0.1-0.2 ms of Python prepared (fe.launch),
+    ~0.6 through Taichi's call; each step more in a launch is another copy of the step to compile."""
+    for k in ti.static(range(n)):
+        t = tda[0] + k * tda[1]
+        all_forces(st, scatter, tda[1], 1)
+        bodies_step(st, scatter, fw, t, tda[1], tda[2])
+        for f in range(st.fib.shape[0]):
+            fibre_update(st, scatter, fw, f, t, tda[1], tda[2])
 
 
 @ti.kernel
