@@ -216,6 +216,6 @@ def test_the_parallel_loop_takes_several_steps_a_launch_where_no_search_or_trace
     assert tr1.shape == tr2.shape and len(tr1) >= 2
     scale = np.maximum(np.abs(tr1).max(axis=0), 1e-300)
     assert (np.abs(tr2 - tr1) <= 1e-9 * scale).all()
-    for bad in (0, 1.5, -2):
+    for bad in (0, 1.5, -2, float("nan"), "4"):
         with pytest.raises(ValueError, match="steps_per_launch"):
             State(m, MAT, bc, Solver(), loop="parallel", steps_per_launch=bad)

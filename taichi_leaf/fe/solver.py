@@ -236,7 +236,8 @@ class State:
         # steps of the parallel loop in one launch (_step_parallel; where a search or a trace row falls inside, one)
         if steps_per_launch is None:
             steps_per_launch = 1 if arch_cpu else GPU_STEPS_PER_LAUNCH
-        if int(steps_per_launch) != steps_per_launch or steps_per_launch < 1:
+        if not (isinstance(steps_per_launch, (int, float, np.integer)) and math.isfinite(steps_per_launch)
+                and int(steps_per_launch) == steps_per_launch and steps_per_launch >= 1):
             raise ValueError(f"steps_per_launch={steps_per_launch!r}: must be a whole number >= 1")
         self.steps_per_launch = int(steps_per_launch)
 
