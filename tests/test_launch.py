@@ -110,7 +110,8 @@ def test_prepared_launches_of_the_parallel_loop_with_contact_agree_to_round_off(
     pairs = [ContactPair("hi.z0", "lo.z1")]
     ref, _ = run(m, bc, pairs, "parallel", False)
     st, _ = run(m, bc, pairs, "parallel", True)
-    assert isinstance(st.launch.prepared[(_step_parallel, (st.scatter, st.fw, 1))], launch.Prepared)
+    assert any(key[0] is _step_parallel and isinstance(p, launch.Prepared)      # (a GPU takes 10 steps a launch)
+               for key, p in st.launch.prepared.items())
     assert np.abs(ref.displacements()).max() > 1e-6
     assert np.abs(st.positions() - ref.positions()).max() < 1e-12 * np.abs(m.points).max()
 
