@@ -437,7 +437,7 @@ class State:
 
     def _make_pack(self):
         """The State's arrays and scalars as one argument pack (anew when an array is replaced), and the
-        prepared launches of the kernels with it (fe.launch: ~0.25 ms a launch instead of Taichi's ~0.7)."""
+        prepared launches of the kernels with it (fe.launch: ~0.12-0.23 ms a launch instead of Taichi's 0.6-1.0)."""
         self.pack = StatePack.make(self.arrays, **self._pack_scalars)
         self.launch = launch.Launcher(self.pack)
 
