@@ -424,14 +424,18 @@ def contact_force(st: ti.template(), k, dt, commit):
             if ft.norm() > 0.0:   # rotate the stick force into the current tangent plane
                 ft *= ft_old.norm() / ft.norm()
             ft_trial = ft - kn * dt * vt
-            mu = par[1] + (par[0] - par[1]) * ti.exp(-par[2] * vt.norm())
-            limit = mu * (-kn * g)
+            f_trial = ft_trial.norm()
+            # mu(v) lies between mu_s and mu_k: a trial force within the lower of the two sticks whatever mu
+            # is, and needs no exp (most closed nodes stick)
+            limit = ti.min(par[0], par[1]) * (-kn * g)
+            if f_trial > limit:
+                limit = (par[1] + (par[0] - par[1]) * ti.exp(-par[2] * vt.norm())) * (-kn * g)
             state = 1
-            if ft_trial.norm() > limit:
-                ft = ft_trial * (limit / ft_trial.norm())
+            if f_trial > limit:
+                ft = ft_trial * (limit / f_trial)
                 state = 2
                 if commit:   # slip increment (|trial| - limit) / k against the force: dissipated
-                    st.sl_work[k][0] += (ft_trial.norm() - limit) / kn * limit
+                    st.sl_work[k][0] += (f_trial - limit) / kn * limit
             else:
                 ft = ft_trial
             if commit:
