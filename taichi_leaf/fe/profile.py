@@ -13,7 +13,7 @@ import taichi as ti
 
 from . import hex8
 from .contact import contact_force
-from .solver import Pack, body_forces, contact_search, fibre_update
+from .solver import Pack, body_forces, contact_search, fibre_update, gravity_at
 
 
 @ti.kernel
@@ -50,8 +50,9 @@ def _bodies(st: Pack, scatter: ti.template(), fw: ti.template(), ntd: ti.types.v
 def _fibres(st: Pack, scatter: ti.template(), fw: ti.template(), ntd: ti.types.vector(3, ti.f64)):
     ti.loop_config(serialize=True)
     for _ in range(ti.cast(ntd[0], ti.i32)):
+        fg = gravity_at(st, ntd[1])
         for f in range(st.fib.shape[0]):
-            fibre_update(st, scatter, fw, f, ntd[1], ntd[2], 0.0)
+            fibre_update(st, scatter, fw, f, ntd[1], ntd[2], 0.0, fg)
 
 
 def step_profile(st, steps=2000, repeats=3):

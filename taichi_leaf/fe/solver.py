@@ -1033,9 +1033,14 @@ def bodies_step(st: ti.template(), scatter: ti.template(), fw: ti.template(), t,
 
 
 @ti.func
+def gravity_at(st: ti.template(), t):
+    """The Gravity load's acceleration at time t (its g times its curve)."""
+    return st.gravity * curve_value(st, st.curve_ids[0], t)
+
+
+@ti.func
 def external_force(st: ti.template(), i, t):
-    g = st.gravity * curve_value(st, st.curve_ids[0], t)
-    fi = st.m[i] * g
+    fi = st.m[i] * gravity_at(st, t)
     for c in ti.static(range(3)):
         fi[c] += st.load_scale[i][c] * curve_value(st, st.load_curve[i][c], t)
     return fi
@@ -1122,24 +1127,24 @@ def move_fibre_nodes(st: ti.template(), fw: ti.template(), ids, Vn, dt):
 
 
 @ti.func
-def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
+def fibre_update(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha, fg):
     """Central-difference update of fibre f's nodes from t to t + dt: fibre_update_free for a fibre whose
-    nodes are all free and unloaded (State._free_fibres), else fibre_update_general."""
+    nodes are all free and unloaded (State._free_fibres), else fibre_update_general. fg = gravity_at(st, t),
+    which a serial caller takes once a step (the compiler cannot hoist the curve's lookup past the stores)."""
     if st.fib_par[f][4] > 0.0:
-        fibre_update_free(st, scatter, fw, f, t, dt, alpha)
+        fibre_update_free(st, scatter, fw, f, t, dt, alpha, fg)
     else:
         fibre_update_general(st, scatter, fw, f, t, dt, alpha)
 
 
 @ti.func
-def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha):
+def fibre_update_free(st: ti.template(), scatter: ti.template(), fw: ti.template(), f, t, dt, alpha, fg):
     """fibre_update_general's update of a free, unloaded and untraced fibre (State._free_fibres,
     State._mark_traced_fibres), with its M*^-1 taken from fib_inv: per component a = inv (r + c sum(inv r)),
     no divisions and no branches on the nodes' kinds. The fibre's work goes into its first node's external
     (and damping) accumulator, as only their sums are read: fewer stores, each of which makes the compiler
     reload the arrays' addresses (it cannot rule out aliasing)."""
     ids, inv = st.fib[f], st.fib_inv[f]
-    fg = st.gravity * curve_value(st, st.curve_ids[0], t)
     h = 0.5 * alpha * dt
     c_v, c_a = (1.0 - h) / (1.0 + h), dt / (1.0 + h)
     r, fx, Vo = ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3), ti.Matrix.zero(ti.f64, fw, 3)
@@ -1448,8 +1453,9 @@ def _run_fused(st: Pack, scatter: ti.template(), fw: ti.template(), par: ti.type
             for k in range(st.sl_node.shape[0]):
                 contact_force(st, k, dt, 1)
             bodies_step(st, scatter, fw, t, dt, alpha)
+            fg = gravity_at(st, t)
             for f in range(st.fib.shape[0]):
-                fibre_update(st, scatter, fw, f, t, dt, alpha)
+                fibre_update(st, scatter, fw, f, t, dt, alpha, fg)
             step, t_row, traced = step0 + s + 1, t + dt, False
             if trace_every > 0:
                 traced = (step0 + s + 1) % trace_every == 0
@@ -1520,7 +1526,7 @@ def _step_parallel(st: Pack, scatter: ti.template(), fw: ti.template(), n: ti.te
         all_forces(st, scatter, tda[1], 1)
         bodies_step(st, scatter, fw, t, tda[1], tda[2])
         for f in range(st.fib.shape[0]):
-            fibre_update(st, scatter, fw, f, t, tda[1], tda[2])
+            fibre_update(st, scatter, fw, f, t, tda[1], tda[2], gravity_at(st, t))
 
 
 @ti.kernel
