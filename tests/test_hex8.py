@@ -183,13 +183,15 @@ def _polar(F: ti.types.ndarray(dtype=M3, ndim=1), out: ti.types.ndarray(dtype=M3
         out[i] = hex8.polar_rot(Fi, 0.5 * (Fi.transpose() @ Fi - ti.Matrix.identity(ti.f64, 3)))
 
 
-@pytest.mark.parametrize("strain, tol", [(1e-5, 1e-14), (9e-5, 1e-14), (1.2e-4, 1e-14), (1e-3, 1e-14), (6e-3, 1e-14), (0.012, 1e-14), (0.05, 1e-14), (0.1, 1e-14),
-                                         (0.2, 1e-11), (0.6, 3e-3)])
+@pytest.mark.parametrize("strain, tol", [(1e-5, 1e-14), (9e-5, 1e-14), (1.2e-4, 1e-14), (1e-3, 1e-14), (2.5e-3, 1e-14),
+                                         (6e-3, 1e-14), (0.012, 1e-14), (0.045, 1e-14), (0.1, 1e-14),
+                                         (0.2, 1e-12), (0.6, 3e-3)])
 def test_kernel_polar_rotation_matches_the_svd_in_every_regime(strain, tol):
     """hex8.polar_rot against the SVD's rotation for F = Q U, |U - I| = strain (Frobenius), random Q and U.
     Tolerances from the error of the iteration (its docstring; round-off 1e-14): one Newton step from
-    F (I - E) up to |E| = 1e-4, two up to 1.4 %, three above, three from F above 25 % (the 0.6 case: ~1e-3, as
-    before). One step at 0.1 % would leave ~1e-12."""
+    F (I - E) up to |E| = 1e-4, one from F (I - E + 3/2 E^2) up to 3e-3, two up to 5 %, three above, three
+    from F above 25 % (the 0.6 case: ~1e-3, as before). One step at 0.1 % from F (I - E) would leave ~1e-12,
+    one step at 6e-3 from the second-order start ~1e-13, two at 10 % ~4e-12."""
     rng = np.random.default_rng(7)
     n = 200
     A = rng.standard_normal((n, 3, 3))

@@ -218,24 +218,30 @@ def newton_polar_step(R):
 
 @ti.func
 def polar_rot(F, Ee):
-    """Rotation of F = R U (Green-Lagrange strain Ee) by Newton's iteration, from R = F (I - E).
+    """Rotation of F = R U (Green-Lagrange strain Ee) by Newton's iteration, from R = F S with S a polynomial
+    in E that approximates U^-1 = (I + 2E)^-1/2 = I - E + 3/2 E^2 - ...
 
-    The start's stretch U (I - E), U = (I + 2E)^1/2, is I - 3/2 E^2 + O(E^3): one step leaves an error of
-    ~|E|^4 (measured: <= 0.96 |E|^4 at 0.1 %), taken up to |E| = 1e-4 (Frobenius norm of E; 1e-16, below the
-    round-off: most elements of a leaf spring on the road, whose centroid strain is membrane only); two steps
-    ~0.6 |E|^8 (1e-15 at 1.4 % strain; the three steps from F that this replaced left |E|^8 / 128). Above
-    1.4 % a third step (error 1e-16 at 10 %, 6e-12 at 22 %), above 25 % the start is F itself (I - E loses
-    its positiveness at 100 %), three steps as before. A step's inverse costs a division: the element's
-    longest chain of dependent operations (each step taken off: ~0.92x its time).
+    S = I - E leaves the start's stretch U S = I - 3/2 E^2 + O(E^3): one step leaves ~|E|^4 (measured:
+    <= 0.96 |E|^4 at 0.1 %), taken up to |E| = 1e-4 (Frobenius norm of E; 1e-16, below the round-off: most
+    elements of a leaf spring on the road, whose centroid strain is membrane only). Above, S = I - E + 3/2 E^2
+    (one product more) leaves O(|E|^3): one step is at the round-off up to |E| = 3e-3 (the elements of a mesh
+    two elements through a leaf, whose centres see half the surface's bending strain; F (I - E) needed two),
+    two steps up to 5 % (4e-12 at 10 %), three above. S commutes with U and stays positive (1 - e + 3/2 e^2 >
+    0), so the iteration still ends at F's own rotation; above 25 % the start is F itself, three steps, as
+    before. A step's inverse costs a division: the element's longest chain of dependent operations (each step
+    taken off: ~0.92x its time).
     """
     e2 = (Ee * Ee).sum()
     R = F
     if e2 < 0.0625:
-        R = F - F @ Ee
+        G = Ee
+        if e2 > 1e-8:
+            G -= 1.5 * (Ee @ Ee)
+        R = F - F @ G
     R = newton_polar_step(R)
-    if e2 > 1e-8:
+    if e2 > 9e-6:
         R = newton_polar_step(R)
-    if e2 > 2e-4:
+    if e2 > 2.5e-3:
         R = newton_polar_step(R)
     return R
 
